@@ -1,0 +1,1 @@
+"""Symbolic plant models (CasADi) of the scenarios; exported as FMUs into ``fmus/``."""

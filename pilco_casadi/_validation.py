@@ -1,0 +1,92 @@
+"""Argument checks shared by every public numeric entry point.
+
+Every check raises :class:`ValueError` whose message names the argument, the expected shape (or
+property) and what was received. Nothing is broadcast silently: a (D,) vector is not accepted where
+(D, D) is expected, and a (1, D) row is not accepted where (D,) is expected.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "as_array",
+    "as_vector",
+    "as_matrix",
+    "as_covariance",
+    "as_index_list",
+]
+
+
+def _shape_text(shape: Sequence[int | None]) -> str:
+    return "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def as_array(name: str, value, shape: Sequence[int | None], *, finite: bool = True) -> np.ndarray:
+    """Return ``value`` as a float array of exactly ``shape`` (``None`` admits any length).
+
+    Raises
+    ------
+    ValueError
+        If the value is not numeric, has another number of dimensions or another length along a fixed
+        axis, or (with ``finite``) holds NaN or inf.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected a numeric array of shape {_shape_text(shape)}, got {type(value).__name__}") from exc
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise ValueError(f"{name}: expected shape {_shape_text(shape)}, got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
+        raise ValueError(f"{name}: expected finite values, got {bad} NaN or inf entr{'y' if bad == 1 else 'ies'}")
+    return arr
+
+
+def as_vector(name: str, value, length: int | None = None) -> np.ndarray:
+    """Return ``value`` as a finite (length,) float vector."""
+    return as_array(name, value, (length,))
+
+
+def as_matrix(name: str, value, rows: int | None = None, cols: int | None = None) -> np.ndarray:
+    """Return ``value`` as a finite (rows, cols) float matrix."""
+    return as_array(name, value, (rows, cols))
+
+
+def as_covariance(name: str, value, dim: int, *, rtol: float = 1e-9, psd_tol: float = 1e-10) -> np.ndarray:
+    """Return ``value`` as a finite, symmetric, positive semi-definite (dim, dim) covariance.
+
+    The matrix is symmetric when ``|S - S^T| <= rtol * max|S|`` entrywise; it is accepted as positive
+    semi-definite when its smallest eigenvalue is at least ``-psd_tol * max(1, max|S|)``. The
+    returned matrix is exactly symmetric ((S + S^T) / 2).
+    """
+    s = as_matrix(name, value, dim, dim)
+    scale = max(1.0, float(np.max(np.abs(s)))) if s.size else 1.0
+    asym = float(np.max(np.abs(s - s.T))) if s.size else 0.0
+    if asym > rtol * scale:
+        raise ValueError(f"{name}: expected a symmetric ({dim}, {dim}) covariance, got max |S - S^T| = {asym:.3g}")
+    s = 0.5 * (s + s.T)
+    if s.size:
+        lam_min = float(np.linalg.eigvalsh(s)[0])
+        if lam_min < -psd_tol * scale:
+            raise ValueError(
+                f"{name}: expected a positive semi-definite ({dim}, {dim}) covariance, got smallest eigenvalue {lam_min:.3g}"
+            )
+    return s
+
+
+def as_index_list(name: str, value, upper: int) -> list[int]:
+    """Return ``value`` as a list of distinct integer indices in ``[0, upper)``."""
+    try:
+        idx = [int(i) for i in value]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected a sequence of integer indices below {upper}, got {value!r}") from exc
+    if any(float(i) != float(j) for i, j in zip(idx, value)):
+        raise ValueError(f"{name}: expected integer indices, got {list(value)!r}")
+    if any(i < 0 or i >= upper for i in idx):
+        raise ValueError(f"{name}: expected indices in [0, {upper}), got {idx}")
+    if len(set(idx)) != len(idx):
+        raise ValueError(f"{name}: expected distinct indices, got {idx}")
+    return idx
