@@ -1,1 +1,31 @@
-"""Symbolic plant models (CasADi) of the scenarios; exported as FMUs into ``fmus/``."""
+"""Symbolic plant models (CasADi) of the scenarios; exported as FMUs into ``fmus/``.
+
+Every model is built by a factory ``name(**parameter_overrides) -> PlantModel``; :data:`MODELS` maps
+the model names (which are also the FMU names) to their factories.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from ._base import PlantModel, Variable
+from .cartpole import cartpole
+
+__all__ = ["MODELS", "PlantModel", "Variable", "cartpole", "get_model"]
+
+MODELS: dict[str, Callable[..., PlantModel]] = {
+    "cartpole": cartpole,
+}
+
+
+def get_model(name: str, **parameter_overrides: float) -> PlantModel:
+    """Build the model registered as ``name`` with the given parameter overrides.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not in :data:`MODELS`.
+    """
+    if name not in MODELS:
+        raise ValueError(f"name: expected one of {sorted(MODELS)}, got {name!r}")
+    return MODELS[name](**parameter_overrides)
