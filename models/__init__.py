@@ -10,11 +10,18 @@ from collections.abc import Callable
 
 from ._base import PlantModel, Variable
 from .cartpole import cartpole
+from .double_pendulum import double_pendulum
+from .pendubot import pendubot
+from .pendulum import pendulum
 
-__all__ = ["MODELS", "PlantModel", "Variable", "cartpole", "get_model"]
+__all__ = ["MODELS", "PlantModel", "Variable", "cartpole", "pendulum", "pendubot", "double_pendulum", "get_model"]
 
+#: Model name (also the FMU name, ``fmus/<name>.fmu``) -> factory ``(**parameter_overrides) -> PlantModel``.
 MODELS: dict[str, Callable[..., PlantModel]] = {
     "cartpole": cartpole,
+    "pendulum": pendulum,
+    "pendubot": pendubot,
+    "double_pendulum": double_pendulum,
 }
 
 
