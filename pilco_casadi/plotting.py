@@ -826,8 +826,8 @@ class TrialSummary:
 
     Attributes
     ----------
-    duration : float
-        Seconds of plant interaction in this trial.
+    duration : float or None
+        Seconds of plant interaction in this trial (None when ``experience_s`` is given).
     actual_cost : float
         Sum of the immediate costs observed in the trial.
     predicted_cost : float or None
@@ -839,78 +839,99 @@ class TrialSummary:
         Whether the trial met the "solved" criterion.
     random : bool
         Whether the trial applied the initial random policy.
+    experience_s : float or None
+        Total seconds of plant interaction at the end of this trial, all earlier trials included; when
+        None it is the previous total plus ``duration``.
     """
 
-    duration: float
+    duration: float | None
     actual_cost: float
     predicted_cost: float | None = None
     predicted_cost_std: float | None = None
     solved: bool = False
     random: bool = False
+    experience_s: float | None = None
 
 
 def _solved_from_costs(t: np.ndarray, c: np.ndarray) -> bool:
-    """Immediate cost below 0.1 at every sample in the trial's last second, (t_end - 1, t_end]."""
+    """Immediate cost below 0.1 at every sample of the trial's last second, [t_end - 1, t_end]."""
     if t[-1] - t[0] < _SOLVED_WINDOW:
         return False
-    window = t > t[-1] - _SOLVED_WINDOW + 1e-9 * max(1.0, abs(float(t[-1])))
+    window = t >= t[-1] - _SOLVED_WINDOW - 1e-9 * max(1.0, abs(float(t[-1])))
     return bool(np.all(c[window] < _SOLVED_COST))
 
 
+def _optional_float(name: str, value: Any) -> float | None:
+    return None if value is None else float(as_array(name, value, ()))
+
+
 def _summarise(i: int, trial: Any) -> TrialSummary:
-    if isinstance(trial, TrialSummary):
-        return trial
+    """Read one trial (TrialSummary, mapping or object) into a validated TrialSummary."""
     name = f"trials[{i}]"
     duration = _attr(trial, "duration")
+    experience = _attr(trial, "experience_s")
     actual = _attr(trial, "actual_cost")
     times = _attr(trial, "times")
     costs = _attr(trial, "costs")
     solved = _attr(trial, "solved")
-    if duration is None and times is not None:
+    rnd = _attr(trial, "random")
+    if rnd is None:
+        rnd = _attr(trial, "kind") == "random"
+    t = None
+    if times is not None:
         t = _times(f"{name}.times", times)
         if len(t) < 2:
             raise ValueError(f"{name}.times: expected at least 2 samples, got {t.shape}")
-        duration = float(t[-1] - t[0])
-    if duration is None:
-        raise ValueError(f"{name}: expected a duration (s) or times, got neither")
-    if actual is None or solved is None:
-        if costs is None or times is None:
-            if actual is None:
-                raise ValueError(f"{name}: expected actual_cost, or times and costs, got neither")
+        if duration is None:
+            duration = float(t[-1] - t[0])
+    if duration is None and experience is None:
+        raise ValueError(f"{name}: expected a duration (s), experience_s or times, got none of them")
+    if (actual is None or solved is None) and costs is not None and t is not None:
+        c = as_vector(f"{name}.costs", costs)
+        if len(c) == len(t):
+            # costs of the states after the start, matching the predicted sum over t = 1..T
+            tc, cc, summed = t, c, c[1:]
+        elif len(c) == len(t) - 1:
+            tc, cc, summed = t[1:], c, c
         else:
-            t = _times(f"{name}.times", times)
-            c = as_vector(f"{name}.costs", costs)
-            if len(c) == len(t):
-                tc, cc = t, c
-            elif len(c) == len(t) - 1:
-                tc, cc = t[1:], c
-            else:
-                raise ValueError(f"{name}.costs: expected shape ({len(t)},) or ({len(t) - 1},), got {c.shape}")
-            if actual is None:
-                # costs of the states after the start, matching the predicted sum over t = 1..T
-                actual = float(np.sum(cc[1:] if len(c) == len(t) else cc))
-            if solved is None:
-                solved = _solved_from_costs(tc, cc)
-    pred = _attr(trial, "predicted_cost")
-    pstd = _attr(trial, "predicted_cost_std")
-    rnd = _attr(trial, "random", False)
-    vals = {"duration": duration, "actual_cost": actual}
-    for key, v in (("predicted_cost", pred), ("predicted_cost_std", pstd)):
-        if v is not None:
-            vals[key] = v
-    checked = {k: float(as_array(f"{name}.{k}", v, ())) for k, v in vals.items()}
-    if checked["duration"] <= 0:
-        raise ValueError(f"{name}.duration: expected a positive number of seconds, got {checked['duration']}")
-    if checked.get("predicted_cost_std", 0.0) < 0:
-        raise ValueError(f"{name}.predicted_cost_std: expected a non-negative value, got {checked['predicted_cost_std']}")
+            raise ValueError(f"{name}.costs: expected shape ({len(t)},) or ({len(t) - 1},), got {c.shape}")
+        if actual is None:
+            actual = float(np.sum(summed))
+        if solved is None:
+            solved = _solved_from_costs(tc, cc)
+    if actual is None:
+        raise ValueError(f"{name}: expected actual_cost, or times and costs, got neither")
+    dur = _optional_float(f"{name}.duration", duration)
+    if dur is not None and dur <= 0:
+        raise ValueError(f"{name}.duration: expected a positive number of seconds, got {dur}")
+    pstd = _optional_float(f"{name}.predicted_cost_std", _attr(trial, "predicted_cost_std"))
+    if pstd is not None and pstd < 0:
+        raise ValueError(f"{name}.predicted_cost_std: expected a non-negative value, got {pstd}")
     return TrialSummary(
-        duration=checked["duration"],
-        actual_cost=checked["actual_cost"],
-        predicted_cost=checked.get("predicted_cost"),
-        predicted_cost_std=checked.get("predicted_cost_std"),
+        duration=dur,
+        actual_cost=float(as_array(f"{name}.actual_cost", actual, ())),
+        predicted_cost=_optional_float(f"{name}.predicted_cost", _attr(trial, "predicted_cost")),
+        predicted_cost_std=pstd,
         solved=bool(solved),
         random=bool(rnd),
+        experience_s=_optional_float(f"{name}.experience_s", experience),
     )
+
+
+def _experience(rows: Sequence[TrialSummary]) -> np.ndarray:
+    """Cumulative experience (s) at the end of each trial; must grow strictly."""
+    out = np.empty(len(rows))
+    total = 0.0
+    for i, r in enumerate(rows):
+        if r.experience_s is not None:
+            new = r.experience_s
+        else:
+            assert r.duration is not None  # guaranteed by _summarise
+            new = total + r.duration
+        if not new > total:
+            raise ValueError(f"trials[{i}].experience_s: expected more than the previous total {total:g} s, got {new:g}")
+        out[i] = total = new
+    return out
 
 
 def plot_learning_curve(trials: Sequence[Any], path: str | Path | None = None, *, title: str | None = None) -> Figure:
@@ -918,12 +939,14 @@ def plot_learning_curve(trials: Sequence[Any], path: str | Path | None = None, *
 
     Parameters
     ----------
-    trials : sequence of TrialSummary, mappings or trajectory-like objects
-        In order. Each gives ``duration`` (s) or ``times`` (its span is the duration), ``actual_cost`` or
-        ``costs`` (then the actual cost is the sum of the immediate costs of samples 1..N-1, matching a
-        predicted sum over t = 1..T), optionally ``predicted_cost``, ``predicted_cost_std``, ``random``
-        and ``solved``; without ``solved`` a trial with costs counts as solved when every immediate
-        cost in its last second, (t_end - 1, t_end], is below 0.1.
+    trials : sequence of TrialSummary, mappings (e.g. ``dataclasses.asdict`` of the learner's trial
+        records) or trajectory-like objects, in order
+        Each gives ``experience_s`` (total seconds at the end of the trial), ``duration`` (s) or
+        ``times`` (whose span is the duration); ``actual_cost``, or ``times`` and ``costs`` (then the
+        actual cost is the sum of the immediate costs of samples 1..N-1, matching a predicted sum over
+        t = 1..T); optionally ``predicted_cost``, ``predicted_cost_std``, ``solved`` and ``random`` (or
+        ``kind == "random"``). Without ``solved``, a trial with costs counts as solved when every
+        immediate cost in its last second, [t_end - 1, t_end], is below 0.1.
     path : str or Path, optional
         Where to save (.png, .pdf or .svg).
     title : str, optional
@@ -941,7 +964,7 @@ def plot_learning_curve(trials: Sequence[Any], path: str | Path | None = None, *
         raise ValueError("trials: expected at least one trial, got an empty sequence")
     out = _check_path(path)
     rows = [_summarise(i, tr) for i, tr in enumerate(trials)]
-    exp = np.cumsum([r.duration for r in rows])
+    exp = _experience(rows)
     actual = np.array([r.actual_cost for r in rows])
     rnd = np.array([r.random for r in rows])
     solved = np.array([r.solved for r in rows])

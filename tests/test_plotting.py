@@ -430,24 +430,52 @@ def test_plot_learning_curve_places_trials_at_cumulative_experience(tmp_path: Pa
 
 def test_plot_learning_curve_reads_trajectories_and_applies_the_solved_rule(cartpole_trial) -> None:
     tr = cartpole_trial
-    low = FakeTrajectory(tr.times, tr.states, tr.actions, np.where(tr.times > 3.0, 0.05, 0.9), CARTPOLE_NAMES,
-                         ["u"])
-    # one step in the last second above 0.1: not solved
-    bumped = low.costs.copy()
-    bumped[np.argmin(np.abs(tr.times - 3.5))] = 0.11
-    high = FakeTrajectory(tr.times, tr.states, tr.actions, bumped, CARTPOLE_NAMES, ["u"])
-    fig = P.plot_learning_curve([high, low])
+
+    def with_costs(c: np.ndarray) -> FakeTrajectory:
+        return FakeTrajectory(tr.times, tr.states, tr.actions, c, CARTPOLE_NAMES, ["u"])
+
+    low = np.where(np.arange(41) >= 30, 0.05, 0.9)  # below 0.1 on the whole last second, t in [3, 4]
+    bumped = low.copy()
+    bumped[35] = 0.11  # one step of the last second above 0.1
+    edge = low.copy()
+    edge[30] = 0.11  # the first sample of the last second, t = 3.0 s, counts
+    fig = P.plot_learning_curve([with_costs(bumped), with_costs(edge), with_costs(low)])
     (ax,) = fig.get_axes()
     lines = {ln.get_label(): ln for ln in ax.get_lines()}
-    np.testing.assert_allclose(lines["actual cost"].get_xdata(), [4.0, 8.0])
+    np.testing.assert_allclose(lines["actual cost"].get_xdata(), [4.0, 8.0, 12.0])
     # the actual cost sums the costs of samples 1..T, as the predicted sum over t = 1..T does
-    np.testing.assert_allclose(lines["actual cost"].get_ydata(), [np.sum(bumped[1:]), np.sum(low.costs[1:])])
-    np.testing.assert_array_equal(lines["solved"].get_xdata(), [8.0])
+    np.testing.assert_allclose(lines["actual cost"].get_ydata(), [np.sum(bumped[1:]), np.sum(edge[1:]),
+                                                                   np.sum(low[1:])])
+    np.testing.assert_array_equal(lines["solved"].get_xdata(), [12.0])
+
+
+def test_plot_learning_curve_reads_learner_records_with_cumulative_experience() -> None:
+    # the fields of the learning loop's trial records (dataclasses.asdict), experience already summed
+    records = [
+        {"index": 0, "kind": "random", "steps": 40, "experience_s": 4.0, "actual_cost": 39.0,
+         "predicted_cost": None, "solved": False},
+        {"index": 1, "kind": "learned", "steps": 40, "experience_s": 8.0, "actual_cost": 30.0,
+         "predicted_cost": 25.0, "solved": False},
+        {"index": 2, "kind": "learned", "steps": 25, "experience_s": 10.5, "actual_cost": 5.0,
+         "predicted_cost": 6.0, "solved": True},
+    ]
+    fig = P.plot_learning_curve(records)
+    (ax,) = fig.get_axes()
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    np.testing.assert_array_equal(lines["actual cost"].get_xdata(), [4.0, 8.0, 10.5])
+    np.testing.assert_array_equal(lines["actual cost (random policy)"].get_xdata(), [4.0])
+    np.testing.assert_array_equal(lines["predicted cost"].get_ydata(), [25.0, 6.0])
+    assert "first solved after 10.5 s" in lines
+    assert not ax.containers  # no error bars without predicted_cost_std
+    with pytest.raises(ValueError, match=r"trials\[1\].experience_s: expected more than the previous total 4 s"):
+        P.plot_learning_curve([records[0], {**records[1], "experience_s": 3.0}])
 
 
 def test_plot_learning_curve_rejects_empty_and_incomplete_trials() -> None:
     with pytest.raises(ValueError, match="trials: expected at least one trial"):
         P.plot_learning_curve([])
+    with pytest.raises(ValueError, match=r"trials\[0\]: expected a duration"):
+        P.plot_learning_curve([{"actual_cost": 1.0}])
     with pytest.raises(ValueError, match=r"trials\[1\]: expected actual_cost"):
         P.plot_learning_curve([P.TrialSummary(4.0, 1.0), {"duration": 4.0}])
     with pytest.raises(ValueError, match=r"trials\[0\].duration: expected a positive"):
