@@ -26,6 +26,7 @@ import hashlib
 import json
 import os
 import tempfile
+import time
 import xml.etree.ElementTree as ET
 import zipfile
 from collections.abc import Iterator
@@ -139,8 +140,8 @@ def dae_builder(model: PlantModel) -> ca.DaeBuilder:
     dae = ca.DaeBuilder(model.name)
 
     def meta(v, **extra):
-        opts = {"start": float(v.value), "description": v.description, **extra}
-        return opts
+        _unit_exponents(v.unit)  # reject units the description could not define
+        return {"start": float(v.value), "description": v.description, "unit": v.unit, **extra}
 
     xs = [dae.add(v.name, "local", "continuous", meta(v, initial="exact")) for v in model.states]
     us = [dae.add(v.name, "input", "continuous", meta(v)) for v in model.inputs]
@@ -222,14 +223,45 @@ def _file_lock(path: Path) -> Iterator[None]:
             fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
+#: SI base-unit exponents of the units the models use (FMI 3 ``BaseUnit`` attributes).
+_BASE_UNITS: dict[str, dict[str, int]] = {
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "kg": {"kg": 1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+}
+
+
+def _unit_exponents(unit: str) -> dict[str, int]:
+    if unit not in _BASE_UNITS:
+        raise ValueError(f"unit: expected one of {sorted(_BASE_UNITS)}, got {unit!r}")
+    return _BASE_UNITS[unit]
+
+
 def _fix_model_description(xml_path: Path, model: PlantModel) -> None:
-    """Rename CasADi's helper variables to legal structured names and add a description."""
+    """Rename CasADi's helper variables to legal structured names, add a description and unit definitions."""
     tree = ET.parse(xml_path)
     root = tree.getroot()
     root.set("description", model.description)
     variables = root.find("ModelVariables")
     if variables is None:
         raise RuntimeError(f"{xml_path}: no ModelVariables element")
+    used = sorted({v.get("unit") for v in variables if v.get("unit")})
+    if used and root.find("UnitDefinitions") is None:
+        # FMI 3 element order: ModelExchange, ..., UnitDefinitions, TypeDefinitions, ..., ModelVariables
+        units = ET.Element("UnitDefinitions")
+        for name in used:
+            unit = ET.SubElement(units, "Unit", {"name": name})
+            ET.SubElement(unit, "BaseUnit", {k: str(e) for k, e in _unit_exponents(name).items()})
+        children = list(root)
+        anchor = next(i for i, c in enumerate(children) if c.tag in ("TypeDefinitions", "LogCategories", "DefaultExperiment", "ModelVariables"))
+        root.insert(anchor, units)
     taken = {v.get("name") for v in variables}
     for var in variables:
         name = var.get("name", "")
@@ -253,8 +285,21 @@ def _fmi_include_dir() -> str:
     return str(path)
 
 
-def _build_into(model: PlantModel, target: Path, settings: FmuBuildSettings, digest: str) -> None:
-    """Export, compile, fix and pack the FMU into ``target`` (replaced atomically)."""
+def _build_into(model: PlantModel, target: Path, settings: FmuBuildSettings, digest: str) -> dict[str, float]:
+    """Export, compile, fix and pack the FMU into ``target`` (replaced atomically).
+
+    Returns the wall-clock seconds of the phases ``export``, ``compile``, ``pack``, ``validate``,
+    ``install``.
+    """
+    times: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(phase: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        times[phase] = now - clock
+        clock = now
+
     target.parent.mkdir(parents=True, exist_ok=True)
     dae = dae_builder(model)
     with tempfile.TemporaryDirectory(prefix=f"pilco-fmu-{model.name}-") as tmp:
@@ -266,18 +311,22 @@ def _build_into(model: PlantModel, target: Path, settings: FmuBuildSettings, dig
             record.write_text(json.dumps({"hash": digest, "model": model.name, "casadi": ca.__version__}, indent=1))
             files = dict(files)
             files[record.name] = BUILD_RECORD
+            lap("export")
             compile_opts: dict = {"include_dirs": [_fmi_include_dir()]}
             if settings.compiler_flags:
                 compile_opts["compiler_options"] = {"flags": list(settings.compiler_flags)}
             files = dae.compile_fmu(files, compile_opts)
+            lap("compile")
             packed = work / f"{model.name}.fmu"
             dae.pack_fmu(files, {"path": str(packed)})
+            lap("pack")
         if settings.validate:
             from fmpy.validation import validate_fmu
 
             problems = validate_fmu(str(packed))
             if problems:
                 raise RuntimeError(f"{model.name}: the exported FMU fails validation: {problems}")
+        lap("validate")
         fd, partial = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent)
         os.close(fd)
         try:
@@ -289,6 +338,8 @@ def _build_into(model: PlantModel, target: Path, settings: FmuBuildSettings, dig
             with contextlib.suppress(OSError):
                 os.unlink(partial)
             raise
+        lap("install")
+    return times
 
 
 def build_fmu(

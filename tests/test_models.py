@@ -396,7 +396,8 @@ def test_every_fmu_passes_validate_fmu_without_problems(built_fmus: dict[str, Pa
 
 
 def test_raw_casadi_export_trips_validation_and_the_fix_removes_it(tmp_path: Path) -> None:
-    # the reason for _fix_model_description: the unmodified export declares illegal names
+    # the reason for _fix_model_description: the unmodified export declares illegal names and
+    # units without definitions
     from fmpy.validation import validate_model_description
     from fmpy import read_model_description
 
@@ -411,10 +412,11 @@ def test_raw_casadi_export_trips_validation_and_the_fix_removes_it(tmp_path: Pat
     raw = tmp_path / "modelDescription.xml"
 
     def problems() -> list[str]:
-        md = read_model_description(str(raw))
+        md = read_model_description(str(raw), validate=False)
         return validate_model_description(md, validate_variable_names=True, validate_model_structure=True)
 
     assert any("__assign__" in p for p in problems())
+    assert any('unit "rad"' in p and "not defined" in p for p in problems())
     fmu_build._fix_model_description(raw, model)
     assert problems() == []
 
@@ -435,6 +437,12 @@ def test_fmu_declares_states_inputs_and_tunable_parameters(built_fmus: dict[str,
         var = by_name[v.name]
         assert var.causality == "parameter" and var.variability == "tunable"
         assert float(var.start) == v.value
+    for v in (*model.states, *model.inputs, *model.parameters):
+        assert by_name[v.name].unit == v.unit and by_name[v.name].description == v.description
+    assert {u.name for u in md.unitDefinitions} == {v.unit for v in (*model.states, *model.inputs, *model.parameters)}
+    newton = {u.name: u.baseUnit for u in md.unitDefinitions}.get("N")
+    if newton is not None:
+        assert (newton.kg, newton.m, newton.s) == (1, 1, -2)
     derivative_of = {v.derivative.name for v in md.modelVariables if v.derivative is not None}
     assert derivative_of == set(model.state_names)
     assert [v.name for v in md.modelVariables if v.derivative is not None] == [f"der({n})" for n in model.state_names]
