@@ -17,6 +17,7 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from ctypes import c_double
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> dict:
     settings = fmu_build.FmuBuildSettings()
     results: dict = {
         "what": "FMU build time per model (forced rebuild into a temporary folder) and fmpy derivative call time",
-        "command": " ".join(["python3 benchmarks/fmu_build.py", *(argv or [])]),
+        "command": " ".join(["python3 benchmarks/fmu_build.py", *(sys.argv[1:] if argv is None else argv)]),
         "repeats": args.repeats,
         "casadi": ca.__version__,
         "fmpy": fmpy.__version__,

@@ -485,6 +485,54 @@ def test_fmu_derivatives_equal_the_casadi_ode_with_overridden_parameters(
         fmu.freeInstance()
 
 
+def test_fmu_reset_restores_defaults_and_accepts_new_start_values(built_fmus: dict[str, Path], tmp_path: Path) -> None:
+    # a simulator reuses one instance across trials: reset, new start values, initialise again
+    model = pendubot()
+    inst = _Instance(built_fmus["pendubot"], tmp_path / "unzip")
+    fmu = inst.new()
+    fmu.instantiate()
+    der = (c_double * 4)()
+    for x0, u in (([0.1, 0.2, 0.0, 0.0], 1.0), ([3.0, -2.0, 0.5, -0.5], -2.0)):
+        fmu.setFloat64(inst.refs(["m2"]), [0.8])
+        fmu.setFloat64(inst.refs(model.state_names), x0)
+        fmu.enterInitializationMode()
+        fmu.setFloat64(inst.refs(["u"]), [u])
+        fmu.exitInitializationMode()
+        fmu.enterContinuousTimeMode()
+        fmu.getContinuousStateDerivatives(der, 4)
+        assert _close(np.array(der), pendubot(m2=0.8).rhs(x0, [u]), 1e-12)
+        fmu.terminate()
+        fmu.reset()
+        assert fmu.getFloat64(inst.refs(["m2"])) == [0.5]
+        assert fmu.getFloat64(inst.refs(model.state_names)) == [0.0] * 4
+    fmu.freeInstance()
+
+
+def test_fmu_simulation_with_start_values_matches_cvodes(built_fmus: dict[str, Path]) -> None:
+    # end to end: fmpy's own CVode run of the FMU with start values for a state and two parameters
+    from fmpy import simulate_fmu
+
+    grid = np.linspace(0.0, 2.0, 21)
+    res = simulate_fmu(
+        str(built_fmus["pendulum"]),
+        start_values={"theta": 2.0, "m": 2.0, "l": 0.7, "b": 0.05},
+        stop_time=2.0,
+        output_interval=0.1,
+        relative_tolerance=1e-8,
+        output=["theta", "dtheta"],
+    )
+    assert np.allclose(res["time"], grid)
+    model = pendulum(m=2.0, l=0.7, b=0.05)
+    rhs = ca.substitute(model.xdot, ca.vertcat(model.u, model.p), ca.DM(np.r_[0.0, model.parameter_values]))
+    integ = ca.integrator("ref", "cvodes", {"x": model.x, "ode": rhs}, 0.0, grid[1:], {"abstol": 1e-11, "reltol": 1e-11})
+    ref = np.asarray(integ(x0=[2.0, 0.0])["xf"])
+    # fmpy's CVode at relative tolerance 1e-8 over ~1.5 swings: global error ~ 1e-6 (4e-7 measured on
+    # theta); 1e-5 bounds that, while a start value or parameter that did not reach the FMU would give
+    # errors of order 0.1 to 1.
+    assert np.max(np.abs(res["theta"][1:] - ref[0])) <= 1e-5
+    assert np.max(np.abs(res["dtheta"][1:] - ref[1])) <= 1e-5 * max(1.0, np.max(np.abs(ref[1])))
+
+
 def test_fmu_default_parameters_are_the_model_defaults(built_fmus: dict[str, Path], tmp_path: Path) -> None:
     model = cartpole()
     inst = _Instance(built_fmus["cartpole"], tmp_path / "unzip")
