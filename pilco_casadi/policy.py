@@ -632,7 +632,7 @@ def init_rbf_policy(
     trig_inputs: Sequence[int] = (),
     target_std: float = 0.1,
     squashed: bool = True,
-) -> dict[str, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Initial parameters of an RBF policy, following the reference implementation's settings.
 
     - centres: ``nc`` independent draws from ``N(mu0, S0)``, the start distribution of the *policy
@@ -659,8 +659,10 @@ def init_rbf_policy(
 
     Returns
     -------
-    dict
-        ``"centres"`` (nc, D), ``"targets"`` (nc, U), ``"log_ell"`` (U, D), ``"u_max"`` (U,).
+    centres : (nc, D) array
+    targets : (nc, U) array
+    log_ell : (U, D) array
+        The arrays of :func:`pack_rbf`, in its order.
     """
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
@@ -690,4 +692,4 @@ def init_rbf_policy(
     scale = np.ones(U) if squashed else u_max
     targets = target_std * scale * rng.standard_normal((nc, U))
     log_ell = np.tile(np.log(ell), (U, 1))
-    return {"centres": centres, "targets": targets, "log_ell": log_ell, "u_max": u_max}
+    return centres, targets, log_ell

@@ -328,8 +328,8 @@ def test_policy_functions_have_the_paper_sizes(D, U, nc):
     mu0 = np.zeros(D)
     mu0[-2:] = [0.0, 1.0]  # (sin, cos) of a hanging angle
     S0 = 0.01 * np.eye(D)
-    init = policy.init_rbf_policy(mu0, S0, U, nc, np.full(U, 3.5), rng, trig_inputs=[D - 2, D - 1])
-    M, S, C = policy.rbf_policy_moments(init["centres"], init["targets"], init["log_ell"], mu0, S0)
+    centres, targets, log_ell = policy.init_rbf_policy(mu0, S0, U, nc, np.full(U, 3.5), rng, trig_inputs=[D - 2, D - 1])
+    M, S, C = policy.rbf_policy_moments(centres, targets, log_ell, mu0, S0)
     assert M.shape == (U,) and S.shape == (U, U) and C.shape == (D, U)
     assert np.all(np.isfinite(M)) and np.all(np.isfinite(S)) and np.all(np.isfinite(C))
     assert np.all(np.linalg.eigvalsh(S) >= -1e-10 * max(1.0, np.abs(S).max()))
@@ -340,33 +340,35 @@ def test_init_rbf_policy_draws_centres_from_the_start_distribution():
     D, U, nc = 3, 2, 20_000
     mu0 = np.array([0.5, -1.0, 2.0])
     S0 = _random_covariance(rng, D, 0.3)
-    init = policy.init_rbf_policy(mu0, S0, U, nc, [2.0, 4.0], np.random.default_rng(7), trig_inputs=[2])
-    c = init["centres"]
-    assert c.shape == (nc, D) and init["targets"].shape == (nc, U) and init["log_ell"].shape == (U, D)
+    c, targets, log_ell = policy.init_rbf_policy(mu0, S0, U, nc, [2.0, 4.0], np.random.default_rng(7), trig_inputs=[2])
+    assert c.shape == (nc, D) and targets.shape == (nc, U) and log_ell.shape == (U, D)
     # sample mean within K_SE standard errors sqrt(S0_ii / nc); the sample variance, with standard
     # error sqrt(2 / nc) S0_ii for a Gaussian, within K_SE of that
     assert np.all(np.abs(c.mean(0) - mu0) <= K_SE * np.sqrt(np.diag(S0) / nc))
     assert np.all(np.abs(c.var(0) - np.diag(S0)) <= K_SE * np.sqrt(2.0 / nc) * np.diag(S0))
     # squashed policy: targets N(0, 0.1^2) in the pre-squash space
-    assert np.all(np.abs(init["targets"].std(0) - 0.1) <= K_SE * 0.1 * np.sqrt(0.5 / nc))
-    np.testing.assert_allclose(init["log_ell"], np.tile(np.log([1.0, 1.0, 0.7]), (U, 1)))
+    # (standard error of a Gaussian sample std: sigma sqrt(1 / (2 nc)))
+    assert np.all(np.abs(targets.std(0) - 0.1) <= K_SE * 0.1 * np.sqrt(0.5 / nc))
+    np.testing.assert_allclose(log_ell, np.tile(np.log([1.0, 1.0, 0.7]), (U, 1)))
     # unsquashed: targets scale with u_max
-    raw = policy.init_rbf_policy(mu0, S0, U, nc, [2.0, 4.0], np.random.default_rng(7), squashed=False)
-    np.testing.assert_allclose(raw["targets"].std(0), 0.1 * np.array([2.0, 4.0]), rtol=K_SE * np.sqrt(0.5 / nc))
+    _, raw_targets, _ = policy.init_rbf_policy(mu0, S0, U, nc, [2.0, 4.0], np.random.default_rng(7), squashed=False)
+    np.testing.assert_allclose(raw_targets.std(0), 0.1 * np.array([2.0, 4.0]), rtol=K_SE * np.sqrt(0.5 / nc))
     # same seed, same policy; the caller's generator is the only source of randomness
     again = policy.init_rbf_policy(mu0, S0, U, nc, [2.0, 4.0], np.random.default_rng(7), trig_inputs=[2])
-    np.testing.assert_array_equal(again["centres"], c)
-    np.testing.assert_array_equal(again["targets"], init["targets"])
+    np.testing.assert_array_equal(again[0], c)
+    np.testing.assert_array_equal(again[1], targets)
 
 
 def test_init_rbf_policy_accepts_a_singular_start_covariance():
     # sin/cos of an angle known exactly plus a free coordinate: rank-1 covariance
     S0 = np.diag([0.04, 0.0, 0.0])
-    init = policy.init_rbf_policy(np.array([0.0, 0.0, -1.0]), S0, 1, 10, 10.0, np.random.default_rng(3), length_scales=[1.0, 0.5, 0.5])
-    np.testing.assert_array_equal(init["centres"][:, 1:], np.tile([0.0, -1.0], (10, 1)))
-    np.testing.assert_allclose(init["log_ell"], np.log([[1.0, 0.5, 0.5]]))
-    # coincident centres make K singular up to the 0.01^2 noise; the moments stay finite
-    M, S, C = policy.rbf_policy_moments(init["centres"], init["targets"], init["log_ell"], np.zeros(3), np.eye(3) * 0.1)
+    centres, targets, log_ell = policy.init_rbf_policy(
+        np.array([0.0, 0.0, -1.0]), S0, 1, 10, 10.0, np.random.default_rng(3), length_scales=[1.0, 0.5, 0.5]
+    )
+    np.testing.assert_array_equal(centres[:, 1:], np.tile([0.0, -1.0], (10, 1)))
+    np.testing.assert_allclose(log_ell, np.log([[1.0, 0.5, 0.5]]))
+    # nearly coincident centres make K singular up to the 0.01^2 noise; the moments stay finite
+    M, S, C = policy.rbf_policy_moments(centres, targets, log_ell, np.zeros(3), np.eye(3) * 0.1)
     assert np.all(np.isfinite(M)) and np.all(np.isfinite(S)) and np.all(np.isfinite(C))
 
 
