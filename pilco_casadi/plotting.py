@@ -807,6 +807,11 @@ def animate(
         label.set_text(f"t = {t[i]:.2f} s")
         return [*artists, trace, label]
 
+    # lay the figure out once for the first frame, then keep the positions fixed: a constrained layout
+    # per frame would dominate the cost of writing the animation
+    draw(0)
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
     anim = animation.FuncAnimation(fig, draw, frames=len(x), blit=False, repeat=False)
     writer: animation.AbstractMovieWriter
     writer = animation.FFMpegWriter(fps=rate) if use_ffmpeg else animation.PillowWriter(fps=rate)
