@@ -9,7 +9,7 @@ nothing but the fields below.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -173,20 +173,79 @@ class PlantModel:
         xdot = ca.substitute(self.xdot, self.p, ca.DM(self.parameter_values))
         return ca.Function(f"{self.name}_ode_nominal", [self.x, self.u], [xdot], ["x", "u"], ["xdot"])
 
+    def to_function(self) -> ca.Function:
+        """The right-hand side as a Function (the same object as :attr:`ode`).
+
+        Returns
+        -------
+        casadi.Function
+            ``("x", "u", "p") -> ("xdot")``, shapes (nx, 1), (nu, 1), (np, 1) -> (nx, 1).
+        """
+        return self.ode
+
+    def linearization(self) -> ca.Function:
+        """Jacobians of the right-hand side, by algorithmic differentiation.
+
+        Returns
+        -------
+        casadi.Function
+            ``("x", "u", "p") -> ("A", "B")`` with ``A = df/dx`` of shape (nx, nx) and ``B = df/du`` of
+            shape (nx, nu); shapes in (nx, 1), (nu, 1), (np, 1).
+        """
+        a = ca.jacobian(self.xdot, self.x)
+        b = ca.jacobian(self.xdot, self.u)
+        return ca.Function(
+            f"{self.name}_linearization", [self.x, self.u, self.p], [a, b], ["x", "u", "p"], ["A", "B"]
+        )
+
     def aux_function(self, name: str) -> ca.Function:
-        """One auxiliary expression as a Function ``("x", "p") -> (name)``, shapes (nx, 1), (np, 1) -> (1, 1)."""
+        """One auxiliary expression as a Function.
+
+        Parameters
+        ----------
+        name : str
+            A key of :attr:`aux` (``"kinetic_energy"``, ``"potential_energy"``, ``"tip_x"``, ``"tip_y"``).
+
+        Returns
+        -------
+        casadi.Function
+            ``("x", "p") -> (name)``, shapes (nx, 1), (np, 1) -> (1, 1).
+
+        Raises
+        ------
+        ValueError
+            If ``name`` is not a key of :attr:`aux`.
+        """
         if name not in self.aux:
             raise ValueError(f"name: expected one of {sorted(self.aux)}, got {name!r}")
         return ca.Function(f"{self.name}_{name}", [self.x, self.p], [self.aux[name]], ["x", "p"], [name])
 
     def energy(self) -> ca.Function:
-        """Total mechanical energy ``("x", "p") -> ("E")`` (J), kinetic plus potential; shapes (nx, 1), (np, 1) -> (1, 1)."""
+        """Total mechanical energy (J), kinetic plus potential.
+
+        Returns
+        -------
+        casadi.Function
+            ``("x", "p") -> ("E")``, shapes (nx, 1), (np, 1) -> (1, 1).
+        """
         e = self.aux["kinetic_energy"] + self.aux["potential_energy"]
         return ca.Function(f"{self.name}_energy", [self.x, self.p], [e], ["x", "p"], ["E"])
 
 
 def apply_overrides(parameters: Sequence[Variable], overrides: Mapping[str, float]) -> tuple[Variable, ...]:
     """Return ``parameters`` with the values in ``overrides`` replaced.
+
+    Parameters
+    ----------
+    parameters : sequence of Variable
+        Parameters with their default values.
+    overrides : mapping of str to float
+        New values by parameter name.
+
+    Returns
+    -------
+    tuple of Variable
+        The parameters in the same order, overridden values replaced.
 
     Raises
     ------
@@ -213,7 +272,9 @@ def make_model(
     inputs: Sequence[Variable],
     parameters: Sequence[Variable],
     overrides: Mapping[str, float],
-    equations,
+    equations: Callable[
+        [dict[str, ca.SX], dict[str, ca.SX], dict[str, ca.SX]], tuple[list[ca.SX], dict[str, ca.SX]]
+    ],
     *,
     angle_states: Sequence[int],
     description: str,
@@ -262,6 +323,13 @@ def make_model(
 
 def solve2(m11: ca.SX, m12: ca.SX, m22: ca.SX, r1: ca.SX, r2: ca.SX) -> tuple[ca.SX, ca.SX]:
     """Solve the symmetric 2x2 system ``[[m11, m12], [m12, m22]] a = [r1, r2]`` in closed form.
+
+    Parameters
+    ----------
+    m11, m12, m22 : casadi.SX
+        Scalar entries of the symmetric matrix.
+    r1, r2 : casadi.SX
+        Scalar right-hand side.
 
     The mass matrices of the two-degree-of-freedom models are positive definite for all
     configurations, so the determinant ``m11 m22 - m12^2`` never vanishes.

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from pilco_casadi.models import MODELS, PlantModel
+from pilco_casadi.models import MODELS, PlantModel, Variable
 
 __all__ = [
     "FmuBuildSettings",
@@ -139,7 +139,7 @@ def dae_builder(model: PlantModel) -> ca.DaeBuilder:
         raise ValueError(f"model: expected a PlantModel, got {type(model).__name__}")
     dae = ca.DaeBuilder(model.name)
 
-    def meta(v, **extra):
+    def meta(v: Variable, **extra: str) -> dict:
         _unit_exponents(v.unit)  # reject units the description could not define
         return {"start": float(v.value), "description": v.description, "unit": v.unit, **extra}
 
@@ -155,6 +155,20 @@ def dae_builder(model: PlantModel) -> ca.DaeBuilder:
 def build_hash(model: PlantModel, settings: FmuBuildSettings | None = None) -> str:
     """SHA-256 (hex) of everything that determines the FMU of ``model``.
 
+    Parameters
+    ----------
+    model : PlantModel
+        The plant, including its parameter values.
+    settings : FmuBuildSettings, optional
+        Build settings (defaults when omitted).
+
+    Returns
+    -------
+    str
+        64 hex digits.
+
+    Notes
+    -----
     Covers the serialised ODE Function, the model's name, description and variable meta data
     (including parameter values), the settings, the source of this module and the CasADi version;
     editing a docstring of a model file does not change it, editing an equation does.
@@ -175,7 +189,19 @@ def build_hash(model: PlantModel, settings: FmuBuildSettings | None = None) -> s
 
 
 def stored_build_hash(path: str | os.PathLike) -> str | None:
-    """The build hash recorded in an FMU, or None when the file is missing, unreadable or has no record."""
+    """The build hash recorded in an FMU.
+
+    Parameters
+    ----------
+    path : path-like
+        An FMU file.
+
+    Returns
+    -------
+    str or None
+        The hex digest from ``extra/pilco_casadi/build.json``; None when the file is missing, is not a
+        zip archive or has no build record.
+    """
     try:
         with zipfile.ZipFile(path) as zf:
             return str(json.loads(zf.read(BUILD_RECORD))["hash"])
@@ -184,7 +210,22 @@ def stored_build_hash(path: str | os.PathLike) -> str | None:
 
 
 def fmu_is_current(path: str | os.PathLike, model: PlantModel, settings: FmuBuildSettings | None = None) -> bool:
-    """True when ``path`` is an FMU built from exactly this model and these settings."""
+    """Whether ``path`` is an FMU built from exactly this model and these settings.
+
+    Parameters
+    ----------
+    path : path-like
+        An FMU file (need not exist).
+    model : PlantModel
+        The plant, including its parameter values.
+    settings : FmuBuildSettings, optional
+        Build settings (defaults when omitted).
+
+    Returns
+    -------
+    bool
+        True when the stored build hash equals :func:`build_hash` of ``model`` and ``settings``.
+    """
     return stored_build_hash(path) == build_hash(model, settings)
 
 

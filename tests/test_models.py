@@ -287,6 +287,32 @@ def _jacobians(model: PlantModel, x: np.ndarray, u: np.ndarray) -> tuple[np.ndar
     return np.asarray(a), np.asarray(b)
 
 
+# Central differences with step FD_H = 1e-5: truncation error FD_H^2 |f'''| / 6 ~ 2e-11 |f'''| and
+# rounding error ~ eps |f| / FD_H ~ 2e-11 |f|; with |f| and third derivatives of order 1e2 at most at
+# the random points, FD_TOL = 1e-6 (relative to max(1, |J|)) leaves a margin of ~1e2.
+FD_H = 1e-5
+FD_TOL = 1e-6
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_linearization_matches_central_finite_differences(name: str) -> None:
+    model = MODELS[name]()
+    lin = model.linearization()
+    assert lin.name_in() == ["x", "u", "p"] and lin.name_out() == ["A", "B"]
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        x, u, p = _random_point(model, rng)
+        a, b = (np.asarray(m) for m in lin(x, u, p))
+        assert a.shape == (model.nx, model.nx) and b.shape == (model.nx, model.nu)
+        fd_a = np.column_stack(
+            [(model.rhs(x + FD_H * e, u, p) - model.rhs(x - FD_H * e, u, p)) / (2 * FD_H) for e in np.eye(model.nx)]
+        )
+        fd_b = np.column_stack(
+            [(model.rhs(x, u + FD_H * e, p) - model.rhs(x, u - FD_H * e, p)) / (2 * FD_H) for e in np.eye(model.nu)]
+        )
+        assert _close(a, fd_a, FD_TOL) and _close(b, fd_b, FD_TOL)
+
+
 def test_pendulum_linearisation_is_the_known_one() -> None:
     m, l, b, g = 1.3, 0.8, 0.05, 9.81
     model = pendulum(m=m, l=l, b=b, g=g)
