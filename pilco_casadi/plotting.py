@@ -340,7 +340,10 @@ def _target(kind: str, p: Mapping[str, float]) -> np.ndarray:
     return np.array([0.0, p["l1"] + p["l2"]])
 
 
-def _scene_limits(kind: str, states: np.ndarray, p: Mapping[str, float]) -> tuple[tuple[float, float], tuple[float, float]]:
+_Limits = tuple[tuple[float, float], tuple[float, float]]
+
+
+def _scene_limits(kind: str, states: np.ndarray, p: Mapping[str, float]) -> _Limits:
     reach = p["l"] if kind in ("cartpole", "pendulum") else p["l1"] + p["l2"]
     margin = 0.15 * reach
     if kind == "cartpole":
@@ -934,7 +937,9 @@ def _experience(rows: Sequence[TrialSummary]) -> np.ndarray:
             assert r.duration is not None  # guaranteed by _summarise
             new = total + r.duration
         if not new > total:
-            raise ValueError(f"trials[{i}].experience_s: expected more than the previous total {total:g} s, got {new:g}")
+            raise ValueError(
+                f"trials[{i}].experience_s: expected more than the previous total {total:g} s, got {new:g}"
+            )
         out[i] = total = new
     return out
 
@@ -1027,7 +1032,9 @@ def calibration_coverage(predicted_mean: Any, predicted_std: Any, actual: Any, k
     return float(np.mean(np.abs(a - m) <= kk * s))
 
 
-def _calibration_inputs(predicted_mean: Any, predicted_std: Any, actual: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _calibration_inputs(
+    predicted_mean: Any, predicted_std: Any, actual: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     m = as_vector("predicted_mean", predicted_mean)
     if len(m) == 0:
         raise ValueError("predicted_mean: expected at least one step, got shape (0,)")
