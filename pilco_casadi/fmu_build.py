@@ -26,6 +26,7 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
 import time
 import xml.etree.ElementTree as ET
 import zipfile
@@ -230,15 +231,20 @@ def fmu_is_current(path: str | os.PathLike, model: PlantModel, settings: FmuBuil
 
 
 # -- building ----------------------------------------------------------------------------------
+_CWD_LOCK = threading.Lock()
+
+
 @contextlib.contextmanager
 def _working_directory(path: Path) -> Iterator[None]:
-    # export_fmu and compile_fmu write into the current directory.
-    old = os.getcwd()
-    os.chdir(path)
-    try:
-        yield
-    finally:
-        os.chdir(old)
+    # export_fmu and compile_fmu write into the current directory, which is process-wide state:
+    # builds in one process take turns.
+    with _CWD_LOCK:
+        old = os.getcwd()
+        os.chdir(path)
+        try:
+            yield
+        finally:
+            os.chdir(old)
 
 
 def _lock_path(target: Path) -> Path:
@@ -412,6 +418,12 @@ def build_fmu(
     ------
     RuntimeError
         If the packed FMU fails ``fmpy.validate_fmu``.
+
+    Notes
+    -----
+    CasADi's export and compile steps write into the current directory, so the build changes the
+    working directory of the process for about 0.2 s (into a private temporary folder); builds in one
+    process are serialised by a lock, builds of the same target in several processes by a lock file.
     """
     if not isinstance(model, PlantModel):
         raise ValueError(f"model: expected a PlantModel, got {type(model).__name__}")
