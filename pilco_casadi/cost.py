@@ -26,6 +26,7 @@ from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from ._validation import as_covariance, as_index_list, as_matrix, as_vector
 
@@ -147,7 +148,9 @@ def _quadratic_cached(D: int) -> ca.Function:
     return quadratic_cost_function(D)
 
 
-def _cost_inputs(m, s, target, W) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _cost_inputs(
+    m: npt.ArrayLike, s: npt.ArrayLike, target: npt.ArrayLike, W: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     m = as_vector("m", m)
     D = m.shape[0]
     if D == 0:
@@ -158,7 +161,9 @@ def _cost_inputs(m, s, target, W) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     return m, s, target, W
 
 
-def saturating_cost_moments(m, s, target, W) -> tuple[float, float]:
+def saturating_cost_moments(
+    m: npt.ArrayLike, s: npt.ArrayLike, target: npt.ArrayLike, W: npt.ArrayLike
+) -> tuple[float, float]:
     """Numeric mean and variance of the saturating cost (see :func:`saturating_cost_function`).
 
     Parameters
@@ -184,7 +189,9 @@ def saturating_cost_moments(m, s, target, W) -> tuple[float, float]:
     return float(out[0]), float(out[1])
 
 
-def quadratic_cost_moments(m, s, target, W) -> tuple[float, float]:
+def quadratic_cost_moments(
+    m: npt.ArrayLike, s: npt.ArrayLike, target: npt.ArrayLike, W: npt.ArrayLike
+) -> tuple[float, float]:
     """Numeric mean and variance of the quadratic cost (see :func:`quadratic_cost_function`).
 
     Parameters
@@ -210,7 +217,9 @@ def quadratic_cost_moments(m, s, target, W) -> tuple[float, float]:
     return float(out[0]), float(out[1])
 
 
-def tip_distance_W(Cm, width: float, dim: int | None = None, index: Sequence[int] | None = None) -> np.ndarray:
+def tip_distance_W(
+    Cm: npt.ArrayLike, width: float, dim: int | None = None, index: Sequence[int] | None = None
+) -> np.ndarray:
     """Weight matrix of a saturating cost on a squared tip distance.
 
     If the tip's offset from its target is linear in the target-relative vector, ``tip - tip* = Cm (z -
@@ -256,7 +265,7 @@ def tip_distance_W(Cm, width: float, dim: int | None = None, index: Sequence[int
     return W
 
 
-def embed_target(z_target, dim: int | None = None, index: Sequence[int] | None = None) -> np.ndarray:
+def embed_target(z_target: npt.ArrayLike, dim: int | None = None, index: Sequence[int] | None = None) -> np.ndarray:
     """Place a target of ``k`` cost-relevant components into a ``dim`` vector (zeros elsewhere).
 
     Components outside ``index`` carry zero weight in :func:`tip_distance_W`, so their target value
@@ -292,7 +301,7 @@ def _embed_index(index: Sequence[int] | None, k: int, dim: int) -> list[int]:
     return idx
 
 
-def _as_float(name: str, value) -> float:
+def _as_float(name: str, value: object) -> float:
     """Return ``value`` as a finite float, raising ValueError naming ``name`` otherwise."""
     try:
         out = float(value)
@@ -363,7 +372,7 @@ def double_pendulum_tip_geometry(l1: float, l2: float) -> tuple[np.ndarray, np.n
     return np.array([[a, 0.0, b, 0.0], [0.0, a, 0.0, b]]), np.array([0.0, -1.0, 0.0, -1.0])
 
 
-def _positive(name: str, value) -> float:
+def _positive(name: str, value: object) -> float:
     out = _as_float(name, value)
     if not out > 0.0:
         raise ValueError(f"{name}: expected a positive finite float, got {value!r}")

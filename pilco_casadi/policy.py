@@ -32,9 +32,11 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Union
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from . import moments as _moments
 from ._validation import as_covariance, as_index_list, as_matrix, as_vector
@@ -64,6 +66,8 @@ RBF_NOISE_STD: float = 0.01
 """Fixed noise standard deviation of the GP that defines the RBF policy (signal variance is 1)."""
 
 _CasadiType = (ca.MX, ca.SX, ca.DM)
+CasadiMatrix = Union[ca.MX, ca.SX, ca.DM]
+"""A CasADi matrix of any of the three kinds."""
 
 
 def _check_dim(name: str, value: int) -> int:
@@ -127,11 +131,13 @@ class LinearPolicyShape:
         return self.U * self.D + self.U
 
 
-def _vec_np(name: str, value, rows: int, cols: int) -> np.ndarray:
+def _vec_np(name: str, value: npt.ArrayLike, rows: int, cols: int) -> np.ndarray:
     return as_matrix(name, value, rows, cols).ravel(order="F")
 
 
-def _split(theta, sizes: Sequence[tuple[int, int]], name: str, total: int):
+def _split(
+    theta: npt.ArrayLike | CasadiMatrix, sizes: Sequence[tuple[int, int]], name: str, total: int
+) -> tuple:
     """Split a flat vector into column-major matrices (NumPy or CasADi)."""
     if isinstance(theta, _CasadiType):
         if theta.shape not in ((total, 1), (1, total)):
@@ -153,7 +159,9 @@ def _split(theta, sizes: Sequence[tuple[int, int]], name: str, total: int):
     return tuple(out)
 
 
-def pack_rbf(centres, targets, log_ell, shape: RBFPolicyShape) -> np.ndarray:
+def pack_rbf(
+    centres: npt.ArrayLike, targets: npt.ArrayLike, log_ell: npt.ArrayLike, shape: RBFPolicyShape
+) -> np.ndarray:
     """Flat RBF parameter vector ``[vec(centres), vec(targets), vec(log_ell)]`` (column-major vec).
 
     Parameters
@@ -176,7 +184,7 @@ def pack_rbf(centres, targets, log_ell, shape: RBFPolicyShape) -> np.ndarray:
     )
 
 
-def unpack_rbf(theta, shape: RBFPolicyShape):
+def unpack_rbf(theta: npt.ArrayLike | CasadiMatrix, shape: RBFPolicyShape) -> tuple:
     """Inverse of :func:`pack_rbf`, on a NumPy vector or a CasADi column (MX, SX, DM).
 
     Parameters
@@ -192,7 +200,7 @@ def unpack_rbf(theta, shape: RBFPolicyShape):
     return _split(theta, [(shape.nc, shape.D), (shape.nc, shape.U), (shape.U, shape.D)], "theta", shape.size)
 
 
-def pack_linear(W, b, shape: LinearPolicyShape) -> np.ndarray:
+def pack_linear(W: npt.ArrayLike, b: npt.ArrayLike, shape: LinearPolicyShape) -> np.ndarray:
     """Flat linear-policy parameter vector ``[vec(W), b]`` (column-major vec).
 
     Parameters
@@ -208,7 +216,7 @@ def pack_linear(W, b, shape: LinearPolicyShape) -> np.ndarray:
     return np.concatenate([_vec_np("W", W, shape.U, shape.D), as_vector("b", b, shape.U)])
 
 
-def unpack_linear(theta, shape: LinearPolicyShape):
+def unpack_linear(theta: npt.ArrayLike | CasadiMatrix, shape: LinearPolicyShape) -> tuple:
     """Inverse of :func:`pack_linear`, on a NumPy vector or a CasADi column.
 
     Returns
@@ -223,7 +231,9 @@ def unpack_linear(theta, shape: LinearPolicyShape):
 # RBF policy graphs
 
 
-def _rbf_beta_expr(centres, targets, log_ell, U: int, nc: int):
+def _rbf_beta_expr(
+    centres: CasadiMatrix, targets: CasadiMatrix, log_ell: CasadiMatrix, U: int, nc: int
+) -> CasadiMatrix:
     """``beta[:, a] = (K_a + RBF_NOISE_STD^2 I)^{-1} targets[:, a]`` as a CasADi (nc, U) expression."""
     cols = []
     noise = RBF_NOISE_STD**2
@@ -238,7 +248,7 @@ def _rbf_beta_expr(centres, targets, log_ell, U: int, nc: int):
     return ca.horzcat(*cols)
 
 
-def _rbf_log_hyp_expr(log_ell, U: int):
+def _rbf_log_hyp_expr(log_ell: CasadiMatrix, U: int) -> CasadiMatrix:
     """GP hyperparameter rows ``[log_ell_a, log alpha = 0, log sigma = log 0.01]`` (U, D + 2)."""
     return ca.horzcat(log_ell, ca.DM.zeros(U, 1), np.log(RBF_NOISE_STD) * ca.DM.ones(U, 1))
 
@@ -319,11 +329,11 @@ def squashed_rbf_policy_function(D: int, U: int, nc: int, name: str = "squashed_
     )
 
 
-def _squash_expr(v, u_max):
+def _squash_expr(v: CasadiMatrix, u_max: CasadiMatrix | npt.ArrayLike) -> CasadiMatrix:
     return u_max * (9.0 * ca.sin(v) + ca.sin(3.0 * v)) / 8.0
 
 
-def squash(v, u_max):
+def squash(v: npt.ArrayLike | CasadiMatrix, u_max: npt.ArrayLike | CasadiMatrix) -> np.ndarray | CasadiMatrix:
     """Bounded action ``u = u_max (9 sin v + sin 3 v) / 8``, in ``[-u_max, u_max]``.
 
     Parameters
@@ -457,7 +467,9 @@ def _linear_cached(D: int, U: int) -> ca.Function:
     return linear_policy_function(D, U)
 
 
-def _rbf_params(centres, targets, log_ell) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _rbf_params(
+    centres: npt.ArrayLike, targets: npt.ArrayLike, log_ell: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     centres = as_matrix("centres", centres)
     nc, D = centres.shape
     if nc == 0 or D == 0:
@@ -475,11 +487,11 @@ def _rbf_params(centres, targets, log_ell) -> tuple[np.ndarray, np.ndarray, np.n
     return centres, targets, log_ell
 
 
-def _gaussian_input(m, s, D: int) -> tuple[np.ndarray, np.ndarray]:
+def _gaussian_input(m: npt.ArrayLike, s: npt.ArrayLike, D: int) -> tuple[np.ndarray, np.ndarray]:
     return as_vector("m", m, D), as_covariance("s", s, D)
 
 
-def rbf_beta(centres, targets, log_ell) -> np.ndarray:
+def rbf_beta(centres: npt.ArrayLike, targets: npt.ArrayLike, log_ell: npt.ArrayLike) -> np.ndarray:
     """Weights ``beta[:, a] = (K_a + 0.01^2 I)^{-1} targets[:, a]`` of the RBF policy (numeric).
 
     Parameters
@@ -497,7 +509,9 @@ def rbf_beta(centres, targets, log_ell) -> np.ndarray:
     return np.asarray(_rbf_beta_expr(ca.DM(centres), ca.DM(targets), ca.DM(log_ell), U, nc))
 
 
-def rbf_policy_moments(centres, targets, log_ell, m, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def rbf_policy_moments(
+    centres: npt.ArrayLike, targets: npt.ArrayLike, log_ell: npt.ArrayLike, m: npt.ArrayLike, s: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Numeric moments of the unsquashed RBF policy (see :func:`rbf_policy_function`).
 
     Parameters
@@ -527,7 +541,12 @@ def rbf_policy_moments(centres, targets, log_ell, m, s) -> tuple[np.ndarray, np.
 
 
 def squashed_rbf_policy_moments(
-    centres, targets, log_ell, u_max, m, s
+    centres: npt.ArrayLike,
+    targets: npt.ArrayLike,
+    log_ell: npt.ArrayLike,
+    u_max: npt.ArrayLike,
+    m: npt.ArrayLike,
+    s: npt.ArrayLike,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Numeric moments of the squashed RBF policy (see :func:`squashed_rbf_policy_function`).
 
@@ -550,7 +569,7 @@ def squashed_rbf_policy_moments(
     return np.asarray(out[0]).ravel(), np.asarray(out[1]), np.asarray(out[2])
 
 
-def _positive_bounds(u_max, U: int) -> np.ndarray:
+def _positive_bounds(u_max: npt.ArrayLike, U: int) -> np.ndarray:
     if U == 1 and np.ndim(u_max) == 0:
         u_max = [u_max]  # a single bound for a single action; no other broadcast
     u_max = as_vector("u_max", u_max, U)
@@ -559,7 +578,9 @@ def _positive_bounds(u_max, U: int) -> np.ndarray:
     return u_max
 
 
-def rbf_policy_value(centres, targets, log_ell, x) -> np.ndarray:
+def rbf_policy_value(
+    centres: npt.ArrayLike, targets: npt.ArrayLike, log_ell: npt.ArrayLike, x: npt.ArrayLike
+) -> np.ndarray:
     """Numeric unsquashed RBF policy at a point (see :func:`rbf_policy_value_function`).
 
     Parameters
@@ -592,7 +613,9 @@ def rbf_policy_value(centres, targets, log_ell, x) -> np.ndarray:
     return out
 
 
-def linear_policy_moments(W, b, m, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def linear_policy_moments(
+    W: npt.ArrayLike, b: npt.ArrayLike, m: npt.ArrayLike, s: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Numeric moments of the linear policy (see :func:`linear_policy_function`).
 
     Parameters
@@ -621,14 +644,14 @@ def linear_policy_moments(W, b, m, s) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def init_rbf_policy(
-    mu0,
-    S0,
+    mu0: npt.ArrayLike,
+    S0: npt.ArrayLike,
     U: int,
     nc: int,
-    u_max,
+    u_max: npt.ArrayLike,
     rng: np.random.Generator,
     *,
-    length_scales=None,
+    length_scales: npt.ArrayLike | None = None,
     trig_inputs: Sequence[int] = (),
     target_std: float = 0.1,
     squashed: bool = True,

@@ -146,7 +146,11 @@ def test_linear_policy_moments_match_monte_carlo():
 def test_rbf_policy_gradients_match_finite_differences():
     rng = np.random.default_rng(201)
     D, U, nc = 3, 2, 5
-    values = {"m": 0.3 * rng.standard_normal((D, 1)), "s": _random_covariance(rng, D, 0.5), **_rbf_problem(rng, D, U, nc)}
+    values = {
+        "m": 0.3 * rng.standard_normal((D, 1)),
+        "s": _random_covariance(rng, D, 0.5),
+        **_rbf_problem(rng, D, U, nc),
+    }
     _check_ad_against_fd(policy.rbf_policy_function(D, U, nc), values, symmetric={"s"})
 
 
@@ -202,7 +206,8 @@ def test_rbf_policy_value_reproduces_targets_up_to_the_noise_term():
     np.testing.assert_allclose(v, p["targets"] - policy.RBF_NOISE_STD**2 * beta, rtol=1e-9, atol=1e-10)
     f = policy.rbf_policy_value_function(D, U, nc)
     for j in range(nc):
-        np.testing.assert_allclose(np.asarray(f(p["centres"][j], p["centres"], p["targets"], p["log_ell"])).ravel(), v[j], atol=1e-12)
+        u = np.asarray(f(p["centres"][j], p["centres"], p["targets"], p["log_ell"])).ravel()
+        np.testing.assert_allclose(u, v[j], atol=1e-12)
 
 
 def test_rbf_policy_at_a_point_input_is_deterministic():
