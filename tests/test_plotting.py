@@ -173,6 +173,28 @@ def test_drawn_tip_distance_to_target_is_the_distance_the_cost_penalises(rng: np
     np.testing.assert_allclose(drawn, np.linalg.norm((z - zt) @ cm.T, axis=1), rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.parametrize("kind", ["cartpole", "pendulum", "pendubot", "double_pendulum"])
+def test_drawn_tip_is_the_plant_models_tip(kind: str, rng: np.random.Generator) -> None:
+    # the symbolic plant models carry their own tip expressions (aux tip_x, tip_y); the drawing must agree
+    import casadi as ca
+
+    from pilco_casadi.models import MODELS
+
+    model = MODELS[kind]()
+    tip_fn = ca.Function("tip", [model.x, model.p], [ca.vertcat(model.aux["tip_x"], model.aux["tip_y"])])
+    p = np.array([v.value for v in model.parameters])
+    lengths = {v.name: v.value for v in model.parameters}
+    states = rng.uniform(-7.0, 7.0, (20, P.KINDS[kind]))
+    if kind == "cartpole":
+        drawn = P.cartpole_geometry(states, lengths["l"]).tip
+    elif kind == "pendulum":
+        drawn = P.pendulum_geometry(states, lengths["l"]).tip
+    else:
+        drawn = P.two_link_geometry(states, lengths["l1"], lengths["l2"]).tip
+    expected = np.array([np.asarray(tip_fn(x, p)).ravel() for x in states])
+    np.testing.assert_allclose(drawn, expected, rtol=1e-12, atol=1e-14)
+
+
 def test_geometry_rejects_wrong_state_shapes_and_lengths() -> None:
     with pytest.raises(ValueError, match=r"states: expected shape \(any, 4\), got \(3, 2\)"):
         P.cartpole_geometry(np.zeros((3, 2)))
