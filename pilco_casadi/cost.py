@@ -58,7 +58,9 @@ def _gaussian_exp_moment(d: ca.MX, s: ca.MX, W: ca.MX) -> ca.MX:
     D = d.shape[0]
     A = ca.MX.eye(D) + s @ W
     y = ca.solve(A, d)
-    return ca.det(A) ** -0.5 * ca.exp(-0.5 * (d.T @ W @ y))
+    # |A| > 0 since the eigenvalues of s W (similar to s^{1/2} W s^{1/2}) are non-negative; the factors
+    # are combined in one exponent so that neither under- or overflows alone
+    return ca.exp(-0.5 * (ca.log(ca.det(A)) + d.T @ W @ y))
 
 
 def saturating_cost_function(D: int, name: str = "saturating_cost") -> ca.Function:
