@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -76,6 +77,8 @@ def main(argv: list[str] | None = None) -> dict:
         "fmpy": fmpy.__version__,
         "python": platform.python_version(),
         "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_1min_at_start": os.getloadavg()[0],
         "models": {},
     }
     with tempfile.TemporaryDirectory(prefix="pilco-fmu-bench-") as tmp:
