@@ -683,8 +683,9 @@ def snapshot_strip(
 
     xlim, ylim = _scene_limits(k, x, p)
     if layout == "overlay":
-        width = max(4.0, 6.0 * (xlim[1] - xlim[0]) / (ylim[1] - ylim[0]))
-        fig = _new_figure((min(width, 14.0), 4.5))
+        # an axes about 3.6 in high at equal scaling, plus room for the labels
+        width = 1.2 + 3.6 * (xlim[1] - xlim[0]) / (ylim[1] - ylim[0])
+        fig = _new_figure((min(max(width, 4.5), 16.0), 4.5))
         ax = fig.add_subplot()
         _decorate_scene(ax, k, x, p)
         alphas = np.linspace(0.15, 1.0, len(idx))
