@@ -1118,6 +1118,22 @@ def _complex_vector(name: str, value: Any) -> np.ndarray:
     return z
 
 
+def _poles_of(name: str, value: Any) -> tuple[float | None, np.ndarray]:
+    """Poles of an array or of a system with ``poles()`` (e.g. control.StateSpace), and its time step.
+
+    A system's ``dt`` is returned when it is a positive sampling time, None for continuous time
+    (``dt == 0``); a discrete system of unspecified sampling time (``dt is True``) is rejected because the
+    picture states the sampling time.
+    """
+    if callable(getattr(value, "poles", None)):
+        sys_dt = getattr(value, "dt", 0)
+        if sys_dt is True:
+            raise ValueError(f"{name}: expected a system with a numeric sampling time, got dt=True (unspecified)")
+        step = None if sys_dt in (None, 0) else _positive(f"{name}.dt", sys_dt)
+        return step, _complex_vector(name, value.poles())
+    return None, _complex_vector(name, value)
+
+
 def plot_poles(
     poles: Any,
     path: str | Path | None = None,
@@ -1131,11 +1147,12 @@ def plot_poles(
 
     Parameters
     ----------
-    poles : (n,) complex array
-        Poles (eigenvalues of the closed-loop system matrix).
+    poles : (n,) complex array, or a system with a ``poles()`` method (e.g. ``control.StateSpace``)
+        Poles (eigenvalues of the closed-loop system matrix). A system's positive ``dt`` is used when
+        ``dt`` is not given.
     path : str or Path, optional
         Where to save (.png, .pdf or .svg).
-    reference_poles : (m,) complex array, optional
+    reference_poles : (m,) complex array or a system with ``poles()``, optional
         Poles to compare with (e.g. of an LQR design), drawn with another marker.
     dt : float, optional
         Sampling time (s) of a discrete-time system: the unit circle is drawn. Without it the poles are
@@ -1150,8 +1167,10 @@ def plot_poles(
         One axes with equal scaling: the boundary line (unit circle or imaginary axis), one marker line
         for ``poles`` and one for ``reference_poles`` when given.
     """
-    z = _complex_vector("poles", poles)
-    zr = _complex_vector("reference_poles", reference_poles) if reference_poles is not None else None
+    system_dt, z = _poles_of("poles", poles)
+    zr = _poles_of("reference_poles", reference_poles)[1] if reference_poles is not None else None
+    if dt is None and system_dt is not None:
+        dt = system_dt
     h = _positive("dt", dt) if dt is not None else None
     out = _check_path(path)
     fig = _new_figure((5.2, 5.0))

@@ -616,6 +616,27 @@ def test_plot_poles_continuous_time_draws_the_imaginary_axis() -> None:
     assert "largest real part -1.000" in ax.get_title()
 
 
+def test_plot_poles_reads_python_control_systems_and_their_sampling_time() -> None:
+    import control as ct
+
+    a = np.array([[0.0, 1.0], [-2.0, -1.0]])
+    b = np.array([[0.0], [1.0]])
+    cont = ct.ss(a, b, np.eye(2), np.zeros((2, 1)))
+    disc = ct.c2d(cont, 0.1)
+    fig = P.plot_poles(disc, reference_poles=cont.sample(0.05))
+    (ax,) = fig.get_axes()
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert "unit circle" in lines and "dt = 0.1 s" in ax.get_title()
+    # the discrete poles are exp(dt * continuous poles)
+    expected = np.sort_complex(np.exp(0.1 * np.linalg.eigvals(a)))
+    got = np.sort_complex(lines["closed loop"].get_xdata() + 1j * lines["closed loop"].get_ydata())
+    np.testing.assert_allclose(got, expected, rtol=1e-10)
+    fig = P.plot_poles(cont)
+    assert "continuous time" in fig.get_axes()[0].get_title()
+    with pytest.raises(ValueError, match="poles: expected a system with a numeric sampling time"):
+        P.plot_poles(ct.ss(a * 0.1, b, np.eye(2), np.zeros((2, 1)), True))
+
+
 def test_plot_poles_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match=r"poles: expected shape \(n,\), got \(2, 2\)"):
         P.plot_poles(np.eye(2))
