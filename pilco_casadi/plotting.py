@@ -435,6 +435,7 @@ def plot_trajectory(
     predicted_std: Any = None,
     action_bounds: Any = None,
     action_units: Sequence[str] | None = None,
+    observed: Any = None,
     title: str | None = None,
 ) -> Figure:
     """States, actions and immediate cost of one trial against time, in stacked panels.
@@ -464,6 +465,9 @@ def plot_trajectory(
         Symmetric bounds ``u_max`` (drawn at +-u_max) or ``[lower, upper]`` rows; dashed lines.
     action_units : sequence of U str, optional
         Units of the actions for the axis labels (e.g. ``["N"]``).
+    observed : (N, Dx) array, or True, optional
+        Measured (noisy) states drawn as dots over the true states; True takes the ``observed``
+        attribute of the trajectory object.
     title : str, optional
 
     Returns
@@ -478,6 +482,10 @@ def plot_trajectory(
             raise ValueError("states: leave states, actions and costs as None when passing a trajectory object")
         times, states, actions = traj.times, traj.states, _attr(traj, "actions")
         costs = _attr(traj, "costs")
+        if observed is True:
+            observed = _attr(traj, "observed")
+            if observed is None:
+                raise ValueError("observed: the trajectory object has no observed states")
         state_names = state_names if state_names is not None else _attr(traj, "state_names")
         action_names = action_names if action_names is not None else _attr(traj, "action_names")
     if states is None or actions is None:
@@ -530,6 +538,10 @@ def plot_trajectory(
             if np.any(ps < 0):
                 raise ValueError("predicted_std: expected non-negative standard deviations")
 
+    if observed is True:
+        raise ValueError("observed: True needs a trajectory object; pass the (N, Dx) observed states instead")
+    obs = as_array("observed", observed, (n, dx)) if observed is not None else None
+
     c = tc = None
     if costs is not None:
         c, tc = _aligned("costs", costs, n, None, t)
@@ -541,6 +553,8 @@ def plot_trajectory(
     for i in range(dx):
         ax = axes[i]
         ax.plot(t, x[:, i], "-", color="C0", lw=1.5, label="trajectory")
+        if obs is not None:
+            ax.plot(t, obs[:, i], ".", color="k", ms=3, label="observed")
         if pm is not None and ps is not None:
             ax.fill_between(tp, pm[:, i] - 2 * ps[:, i], pm[:, i] + 2 * ps[:, i], color="C1", alpha=0.25,
                             lw=0, label="predicted ±2 std")
@@ -548,7 +562,7 @@ def plot_trajectory(
         unit = _unit(snames[i])
         ax.set_ylabel(f"{snames[i]} ({unit})" if unit else snames[i])
         ax.grid(True, alpha=0.3)
-        if i == 0 and pm is not None:
+        if i == 0 and (pm is not None or obs is not None):
             ax.legend(loc="best", fontsize="small")
     ax = axes[dx]
     a_plot = np.vstack([a, a[-1:]])
@@ -1062,7 +1076,8 @@ def plot_cost_calibration(
     predicted_mean : (T,) array
         Expected immediate cost per step from moment matching.
     predicted_std : (T,) array
-        Standard deviation of the immediate cost per step.
+        Standard deviation of the immediate cost per step (from a variance that round-off may leave
+        slightly negative, pass ``sqrt(max(var, 0))``).
     actual : (T,) array
         Immediate costs observed in the trial at the same steps.
     path : str or Path, optional

@@ -286,6 +286,30 @@ def test_plot_trajectory_accepts_a_trajectory_object_with_two_actions(tmp_path: 
     assert axes[4].get_ylabel() == "u1 (Nm), u2 (Nm)"
 
 
+def test_plot_trajectory_draws_observed_states_as_dots(cartpole_trial, rng: np.random.Generator) -> None:
+    tr = cartpole_trial
+    noisy = tr.states + 0.01 * rng.standard_normal(tr.states.shape)
+    fig = P.plot_trajectory(tr.times, tr.states, tr.actions, state_names=CARTPOLE_NAMES, action_names=["u"],
+                            observed=noisy)
+    for i, ax in enumerate(fig.get_axes()[:4]):
+        lines = {ln.get_label(): ln for ln in data_lines(ax)}
+        assert set(lines) == {"trajectory", "observed"}
+        assert lines["observed"].get_linestyle() == "None"
+        np.testing.assert_array_equal(lines["observed"].get_ydata(), noisy[:, i])
+
+    @dataclass
+    class WithObserved(FakeTrajectory):
+        observed: np.ndarray | None = None
+
+    fig = P.plot_trajectory(WithObserved(tr.times, tr.states, tr.actions, tr.costs, CARTPOLE_NAMES, ["u"], noisy),
+                            observed=True)
+    np.testing.assert_array_equal(data_lines(fig.get_axes()[2])[1].get_ydata(), noisy[:, 2])
+    with pytest.raises(ValueError, match="observed: the trajectory object has no observed states"):
+        P.plot_trajectory(tr, observed=True)
+    with pytest.raises(ValueError, match=r"observed: expected shape \(41, 4\), got \(41, 2\)"):
+        P.plot_trajectory(tr, observed=noisy[:, :2])
+
+
 def test_plot_trajectory_rejects_mismatched_lengths_and_names(cartpole_trial, tmp_path: Path) -> None:
     tr = cartpole_trial
     kw = {"state_names": CARTPOLE_NAMES, "action_names": ["u"]}
@@ -347,6 +371,26 @@ def test_snapshot_strip_panels_draw_each_frame_at_its_geometry_and_the_target(tm
         assert set(bars) == {"action_bar_0", "action_frame_0", "reward_bar", "reward_frame"}
         assert bars["action_bar_0"].get_width() == pytest.approx(0.45 * abs(tr.actions[min(i, 39), 0]) / 3.5)
         assert bars["reward_bar"].get_width() == pytest.approx(0.9 * (1.0 - tr.costs[i]))
+
+
+def test_snapshot_strip_double_pendulum_has_one_bar_per_torque_and_no_reward_bar_before_the_first_cost(
+    pendubot_trial,
+) -> None:
+    tr = pendubot_trial
+    torques = np.hstack([tr.actions, -tr.actions])  # (40, 2): u1 and u2
+    fig = P.snapshot_strip("double_pendulum", tr.states, tr.times, every=20, actions=torques,
+                           costs=tr.costs[1:], action_bounds=[2.0, 4.0])  # costs of samples 1..40
+    axes = fig.get_axes()
+    assert len(axes) == 3
+    for ax, i in zip(axes, (0, 20, 40)):
+        bars = {p.get_gid(): p for p in ax.patches if p.get_gid()}
+        expected = {"action_bar_0", "action_frame_0", "action_bar_1", "action_frame_1", "reward_frame"}
+        assert set(bars) == (expected if i == 0 else expected | {"reward_bar"})
+        a = torques[min(i, 39)]
+        assert bars["action_bar_0"].get_width() == pytest.approx(0.45 * min(abs(a[0]) / 2.0, 1.0))
+        assert bars["action_bar_1"].get_width() == pytest.approx(0.45 * min(abs(a[1]) / 4.0, 1.0))
+        if i:
+            assert bars["reward_bar"].get_width() == pytest.approx(0.9 * (1.0 - tr.costs[i]))
 
 
 def test_snapshot_strip_default_gives_about_six_frames_and_keeps_the_last(cartpole_trial) -> None:
