@@ -123,10 +123,9 @@ class TwoLinkGeometry:
 
 def _states_block(name: str, states: Any, dim: int) -> tuple[np.ndarray, bool]:
     """Return ``states`` as an (N, dim) array and whether a single (dim,) state was given."""
-    arr = np.asarray(states, dtype=float) if not isinstance(states, np.ndarray) else states
-    if np.ndim(arr) == 1:
-        return as_array(name, arr, (dim,))[None, :], True
-    return as_array(name, arr, (None, dim)), False
+    if np.ndim(states) == 1:
+        return as_array(name, states, (dim,))[None, :], True
+    return as_array(name, states, (None, dim)), False
 
 
 def _positive(name: str, value: Any) -> float:
