@@ -10,6 +10,9 @@ Subcommands
 ``build-fmus [--force] [NAME ...]``
     Build the plant FMUs (all registered models when no name is given) into
     :func:`pilco_casadi.fmu_build.fmu_dir` and print what was built, with times.
+``learn SCENARIO [--seed S] [--trials N] [--out DIR] [--optimizer lbfgs|ipopt] [--max-iter K] ...``
+    Run Algorithm 1 on a built-in scenario (cartpole, pendubot, double-pendulum, pendulum) or a scenario
+    TOML file, printing progress per trial and writing policy, trajectories, summary and plots to DIR.
 """
 
 from __future__ import annotations
@@ -59,8 +62,55 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_build_fmus)
 
 
+def _cmd_learn(args: argparse.Namespace) -> int:
+    from pilco_casadi.learner import LearnSettings, learn
+    from pilco_casadi.optimize import PolicySearchSettings
+    from pilco_casadi.scenarios import get_scenario
+
+    try:
+        scenario = get_scenario(args.scenario)
+        changes = {}
+        if args.random_trials is not None:
+            changes["random_trials"] = args.random_trials
+        if args.centres is not None:
+            changes["centres"] = args.centres
+        if changes:
+            scenario = scenario.replace(**changes)
+        search = PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"pilco-casadi learn: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or f"runs/{scenario.name}-seed{args.seed}"
+    settings = LearnSettings(seed=args.seed, trials=args.trials, search=search, stop_when_solved=args.stop_when_solved)
+    result = learn(scenario, settings, out)
+    print(f"results in {out}/ (summary.json, policy.casadi, trial_XX.npz, learning_curve.png, final_trial.png)")
+    return 0 if result.solved or not args.require_solved else 1
+
+
+def _add_learn(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "learn",
+        help="learn a policy on a scenario's FMU plant (Algorithm 1 of the paper)",
+        description="Random trials, then repeatedly: train the GP dynamics model, optimise the policy on the "
+        "moment-matching prediction, run one trial on the FMU plant. SCENARIO is cartpole, pendubot, "
+        "double-pendulum, pendulum or a scenario .toml file.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO")
+    p.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
+    p.add_argument("--trials", type=int, default=None, help="number of learned trials (default: the scenario's)")
+    p.add_argument("--random-trials", type=int, default=None, help="number of initial random trials")
+    p.add_argument("--centres", type=int, default=None, help="number of RBF centres of the policy")
+    p.add_argument("--out", default=None, help="output folder (default runs/<scenario>-seed<S>)")
+    p.add_argument("--optimizer", choices=["lbfgs", "ipopt"], default="lbfgs", help="policy optimiser")
+    p.add_argument("--max-iter", type=int, default=150, help="iteration cap of each policy search")
+    p.add_argument("--max-search-time", type=float, default=600.0, help="wall-time cap (s) of each policy search")
+    p.add_argument("--stop-when-solved", action="store_true", help="stop after the first solved trial")
+    p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")
+    p.set_defaults(func=_cmd_learn)
+
+
 #: Functions adding one subcommand each to the parser, in the order of ``--help``.
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_build_fmus]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_build_fmus, _add_learn]
 
 
 def build_parser() -> argparse.ArgumentParser:
