@@ -130,7 +130,8 @@ def cholesky_jitter(
 
 
 def _inverse_from_cholesky(L: np.ndarray) -> np.ndarray:
-    """Symmetric ``(L L^T)^{-1}`` from a lower Cholesky factor (LAPACK ``potri``), shape (n, n)."""
+    """Symmetric ``(L L^T)^{-1}`` (n, n) from a lower Cholesky factor (LAPACK ``potri``, n^3 / 3 flops
+    beyond the factor; ``cho_solve`` with the identity costs three times as many)."""
     inv_lower, info = scipy.linalg.lapack.dpotri(L, lower=1)
     if info != 0:
         raise CholeskyError(f"inverse from the Cholesky factor failed (LAPACK potri info {info})")
@@ -153,13 +154,15 @@ def _noisy_kernel(X: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 def _factorise(
     X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray, max_tries: int = 8
-) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """Cholesky factors (E of (n, n)), beta (n, E) and inverses (E, n, n) of ``K_a + sigma_a^2 I``."""
+) -> tuple[list[np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+    """Cholesky factors (E of (n, n)), beta (n, E), inverses (E, n, n) of ``K_a + sigma_a^2 I`` and the
+    negative log marginal likelihood (E,) from the same factors."""
     n, D = X.shape
     E = Y.shape[1]
     chols: list[np.ndarray] = []
     beta = np.empty((n, E))
     iK = np.empty((E, n, n))
+    nlml = np.empty(E)
     for a in range(E):
         Kf, _ = _noisy_kernel(X, log_hyp[a])
         Kf[np.diag_indices(n)] += np.exp(2.0 * log_hyp[a, D + 1])
@@ -167,7 +170,8 @@ def _factorise(
         chols.append(L)
         beta[:, a] = scipy.linalg.cho_solve((L, True), Y[:, a], check_finite=False)
         iK[a] = _inverse_from_cholesky(L)
-    return chols, beta, iK
+        nlml[a] = 0.5 * float(Y[:, a] @ beta[:, a]) + float(np.sum(np.log(np.diag(L)))) + 0.5 * n * _LOG_2PI
+    return chols, beta, iK, nlml
 
 
 def kernel_factors(X: ArrayLike, Y: ArrayLike, log_hyp: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -189,7 +193,7 @@ def kernel_factors(X: ArrayLike, Y: ArrayLike, log_hyp: ArrayLike) -> tuple[np.n
     Y = as_matrix("Y", Y, n)
     E = Y.shape[1]
     log_hyp = as_matrix("log_hyp", log_hyp, E, D + 2)
-    _, beta, iK = _factorise(X, Y, log_hyp)
+    _, beta, iK, _ = _factorise(X, Y, log_hyp)
     return beta, iK
 
 
@@ -669,24 +673,14 @@ class GPModel:
         return self._set(X, Y, log_hyp.copy(), None)
 
     def _set(self, X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray, result: TrainResult | None) -> GPModel:
-        chols, beta, iK = _factorise(X, Y, log_hyp, self.settings.max_jitter_tries)
+        chols, beta, iK, nlml = _factorise(X, Y, log_hyp, self.settings.max_jitter_tries)
         self.X_ = X.copy()
         self.Y_ = Y.copy()
         self.log_hyp_ = log_hyp
         self.beta_ = beta
         self.iK_ = iK
         self._chol = chols
-        if result is None:
-            Xc = X - np.mean(X, axis=0)
-            self.nlml_ = np.array(
-                [
-                    _nlml_single(Xc, Y[:, a], log_hyp[a], gradient=False, max_tries=self.settings.max_jitter_tries,
-                                 name=f"K + sigma^2 I of output {a}")[0]
-                    for a in range(Y.shape[1])
-                ]
-            )
-        else:
-            self.nlml_ = result.nlml.copy()
+        self.nlml_ = nlml
         self.result_ = result
         return self
 

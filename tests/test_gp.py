@@ -133,6 +133,7 @@ def test_training_recovers_smooth_function(smooth_data, smooth_model):
     # that misses any of the three input effects.
     assert rmse < 0.05
     assert smooth_model.result_.converged.all()
+    np.testing.assert_allclose(smooth_model.nlml_, smooth_model.result_.nlml, rtol=1e-10)
     n = X.shape[0]
     sigma = float(np.exp(smooth_model.log_hyp_[0, -1]))
     s2 = sigma**2
@@ -160,7 +161,10 @@ def test_penalty_keeps_snr_near_bound_on_noise_free_targets(smooth_data):
     assert res.converged[0]
     assert u <= u_bound
     # without the penalty the same data push the SNR far beyond (measured u = 2.4, SNR 1.6e7)
-    loose = train_gp(X, Y, settings=GPSettings(snr_max=1e30, ell_ratio_max=1e30))
+    with warnings.catch_warnings():
+        # unpenalised, the noise keeps shrinking until the line search gives up: that warning is expected
+        warnings.simplefilter("ignore", RuntimeWarning)
+        loose = train_gp(X, Y, settings=GPSettings(snr_max=1e30, ell_ratio_max=1e30))
     u_loose = (loose.log_hyp[0, -2] - loose.log_hyp[0, -1]) / np.log(settings.snr_max)
     assert u_loose > 1.5
 
@@ -361,6 +365,23 @@ def test_moment_inputs_hold_side_by_side_inverse_kernel_matrices():
         np.testing.assert_allclose(mi["beta"][:, a], np.linalg.solve(K, Y[:, a]), rtol=1e-9, atol=1e-10)
     np.testing.assert_array_equal(mi["X"], X)
     np.testing.assert_array_equal(mi["log_hyp"], log_hyp)
+
+
+def test_moment_inputs_feed_gp_moments_function_and_reduce_to_predict_at_zero_input_variance():
+    moments = pytest.importorskip("pilco_casadi.moments")
+    rng = np.random.default_rng(61)
+    n, D, E = 25, 3, 2
+    X = rng.uniform(-2, 2, size=(n, D))
+    Y = np.c_[np.sin(X[:, 0]) * X[:, 1], np.cos(X[:, 2])] + 0.05 * rng.normal(size=(n, E))
+    model = GPModel().fit(X, Y)
+    f = moments.gp_moments_function(n, D, E)
+    x = rng.uniform(-1, 1, size=D)
+    out = f(m=x, s=np.zeros((D, D)), **model.moment_inputs())
+    mean, var = model.predict(x[None, :])
+    # at s = 0 the Gaussian-input moments are the deterministic prediction: M = mean, S = diag(var)
+    # (off-diagonal E[f_a f_b] - M_a M_b vanishes); values O(1), variances ~1e-3, rounding ~1e-12
+    np.testing.assert_allclose(np.asarray(out["M"]).ravel(), mean[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out["S"]), np.diag(var[0]), atol=1e-9)
 
 
 # ------------------------------------------------------------------------------------------------
