@@ -34,6 +34,7 @@ from typing import TypeVar
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_covariance, as_index_list, as_matrix, as_vector
 from .gp import kernel_factors
@@ -298,11 +299,13 @@ def _cached_gp_moments(n: int, D: int, E: int, model_uncertainty: bool) -> ca.Fu
     return gp_moments_function(n, D, E, model_uncertainty=model_uncertainty)
 
 
-def _check_log_hyp(log_hyp, E: int, D: int) -> np.ndarray:
+def _check_log_hyp(log_hyp: ArrayLike, E: int, D: int) -> np.ndarray:
     return as_matrix("log_hyp", log_hyp, E, D + 2)
 
 
-def gp_predict(X, Y, log_hyp, m, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def gp_predict(
+    X: ArrayLike, Y: ArrayLike, log_hyp: ArrayLike, m: ArrayLike, s: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Moments of a full GP prediction (with model uncertainty) at a Gaussian input x ~ N(m, s).
 
     The Function is built once per (n, D, E) and cached.
@@ -349,10 +352,15 @@ def gp_predict(X, Y, log_hyp, m, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def trig_function(D: int, angles: Sequence[int], name: str = "trig") -> ca.Function:
     """Exact moments of [sin x_i, cos x_i for i in angles] for x ~ N(m, s).
 
-    E[sin x_i] = exp(-s_ii / 2) sin m_i, E[cos x_i] = exp(-s_ii / 2) cos m_i; the covariance follows
-    from the product-to-sum formulas with exp(+-s_ij) (see the notes of the module's helper). The
-    input-output covariance follows from Stein's lemma: cov[x, sin x_i] = s[:, i] E[cos x_i] and
-    cov[x, cos x_i] = -s[:, i] E[sin x_i].
+    E[sin x_i] = exp(-s_ii / 2) sin m_i and E[cos x_i] = exp(-s_ii / 2) cos m_i. The covariance follows
+    from the product-to-sum formulas; with e_ij = exp(-(s_ii + s_jj) / 2)::
+
+        cov[sin x_i, sin x_j] = e_ij / 2 [(exp(s_ij) - 1) cos(m_i - m_j) - (exp(-s_ij) - 1) cos(m_i + m_j)]
+        cov[sin x_i, cos x_j] = e_ij / 2 [(exp(-s_ij) - 1) sin(m_i + m_j) + (exp(s_ij) - 1) sin(m_i - m_j)]
+        cov[cos x_i, cos x_j] = e_ij / 2 [(exp(s_ij) - 1) cos(m_i - m_j) + (exp(-s_ij) - 1) cos(m_i + m_j)]
+
+    (the factors exp(+-s_ij) - 1 are evaluated with expm1). The input-output covariance follows from
+    Stein's lemma: cov[x, sin x_i] = s[:, i] E[cos x_i] and cov[x, cos x_i] = -s[:, i] E[sin x_i].
 
     Parameters
     ----------
@@ -392,7 +400,7 @@ def _cached_trig(D: int, angles: tuple[int, ...]) -> ca.Function:
     return trig_function(D, angles)
 
 
-def _numeric_input(m, s) -> tuple[np.ndarray, np.ndarray, int]:
+def _numeric_input(m: ArrayLike, s: ArrayLike) -> tuple[np.ndarray, np.ndarray, int]:
     m = as_vector("m", m)
     D = m.shape[0]
     if D == 0:
@@ -401,7 +409,7 @@ def _numeric_input(m, s) -> tuple[np.ndarray, np.ndarray, int]:
     return m, s, D
 
 
-def trig_moments(m, s, angles: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def trig_moments(m: ArrayLike, s: ArrayLike, angles: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Numeric moments of [sin x_i, cos x_i for i in angles] for x ~ N(m, s).
 
     Parameters
@@ -463,7 +471,7 @@ def _cached_augment(D: int, angles: tuple[int, ...]) -> ca.Function:
     return augment_function(D, angles)
 
 
-def augment_moments(m, s, angles: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def augment_moments(m: ArrayLike, s: ArrayLike, angles: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Numeric joint moments of [x; sin x_i, cos x_i for i in angles] for x ~ N(m, s).
 
     Parameters
@@ -528,7 +536,7 @@ def _cached_squash(U: int) -> ca.Function:
     return squash_function(U)
 
 
-def squash_moments(m, s, u_max) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def squash_moments(m: ArrayLike, s: ArrayLike, u_max: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Numeric moments of u = u_max (9 sin v + sin 3v) / 8 for v ~ N(m, s).
 
     Parameters
