@@ -6,6 +6,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pilco_casadi import moments as mo
 from pilco_casadi.gp import kernel_factors
@@ -450,6 +452,35 @@ def test_output_covariances_are_symmetric_and_positive_semidefinite():
         if C is not None:
             J = np.block([[s, C], [C.T, S]])
             assert np.linalg.eigvalsh(J)[0] >= -1e-12 * np.abs(J).max(), what
+
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    D=st.integers(1, 5),
+    scale=st.floats(1e-6, 10.0),
+    mean_scale=st.floats(0.0, 20.0),
+)
+def test_trig_and_squash_covariances_are_psd_for_any_gaussian_input(seed, D, scale, mean_scale):
+    # From nearly deterministic to very broad inputs and far-off means: symmetric, PSD (down to
+    # rounding, 1e-12 of the largest entry), cross-covariances consistent with C = s V, and
+    # |E[sin]|, |E[cos]| <= 1, |E[u]| <= u_max.
+    rng = np.random.default_rng(seed)
+    m = mean_scale * rng.standard_normal(D)
+    s = random_covariance(rng, D, 0.0, scale)
+    angles = list(rng.permutation(D)[: rng.integers(1, D + 1)])
+    out = mo._cached_trig(D, tuple(angles))(m=m, s=s)
+    M, S, C, V = (np.asarray(out[k]) for k in ("M", "S", "C", "V"))
+    np.testing.assert_array_equal(S, S.T)
+    assert np.linalg.eigvalsh(S)[0] >= -1e-12 * max(1e-300, np.abs(S).max())
+    assert np.all(np.abs(M) <= 1.0 + 1e-15)
+    np.testing.assert_allclose(C, s @ V, rtol=1e-13, atol=1e-15)
+    u_max = rng.uniform(0.5, 10.0, D)
+    Mu, Su, Cu = mo.squash_moments(m, s, u_max)
+    np.testing.assert_array_equal(Su, Su.T)
+    assert np.linalg.eigvalsh(Su)[0] >= -1e-12 * max(1e-300, np.abs(Su).max())
+    assert np.all(np.abs(Mu) <= u_max * (1.0 + 1e-15))
 
 
 # ------------------------------------------------------------------------------------------------
