@@ -277,8 +277,9 @@ def learn(
             say(f"  GP: n = {X.shape[0]}, trained in {gp_wall:.1f} s")
             structure = _structure(scenario, X.shape[0])
             data = gp.moment_inputs()
-            fixed = dict(mu0=scenario.mu0, S0=scenario.S0, u_max=scenario.u_max, target=scenario.cost_target,
-                         W=scenario.cost_W, **data)
+            # converted to DM once: NumPy -> DM conversion of iK (n x nE) costs more than an evaluation at large n
+            fixed = {k: ca.DM(v) for k, v in dict(mu0=scenario.mu0, S0=scenario.S0, u_max=scenario.u_max,
+                                                  target=scenario.cost_target, W=scenario.cost_W, **data).items()}
             value = _rollout.value_function(structure)
 
             def fun(th: np.ndarray, b=b) -> tuple[float, np.ndarray]:
