@@ -1,0 +1,134 @@
+"""Learning benchmark (issue 4): Algorithm 1 over several seeds per scenario, on the FMU plants.
+
+For every scenario and seed: solved or not, experience to solve (s of plant interaction up to the first
+solved trial, random trials included), wall time of the run and of each policy search, predicted and actual
+cost per trial, and the success rate of the final policy over 20 fresh rollouts from p(x0).
+Writes ``benchmarks/results/learning.json`` (merged per scenario, so scenarios can be run separately) and
+``benchmarks/results/learning_<scenario>_calibration.png`` for the first seed.
+
+Usage::
+
+    python3 benchmarks/learning.py cartpole --seeds 0 1 2 3 4 5 6 7 8 9
+    python3 benchmarks/learning.py pendubot --seeds 0 1 2 3 4
+    python3 benchmarks/learning.py pendulum double-pendulum --seeds 0
+
+This takes hours for the paper's scenarios; it is not part of the test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pilco_casadi.evaluation import success_rate
+from pilco_casadi.learner import LearnSettings, learn
+from pilco_casadi.optimize import PolicySearchSettings
+from pilco_casadi.scenarios import get_scenario
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def run_one(name: str, seed: int, args) -> dict:
+    sc = get_scenario(name)
+    if args.centres:
+        sc = sc.replace(centres=args.centres)
+    settings = LearnSettings(
+        seed=seed, trials=args.trials, stop_when_solved=not args.all_trials,
+        search=PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time),
+    )
+    out = Path(args.runs) / f"{name}-seed{seed}"
+    res = learn(sc, settings, out, log=None if args.quiet else sys.stdout)
+    searches = [t.search_wall_s for t in res.trials if t.kind == "learned"]
+    evaluation = success_rate(sc, res.policy, np.random.default_rng(10_000 + seed)) if res.solved else None
+    return {
+        "seed": seed,
+        "solved": res.solved,
+        "experience_to_solve_s": res.experience_to_solve_s,
+        "wall_s": res.wall_s,
+        "median_search_wall_s": statistics.median(searches) if searches else None,
+        "success_rate_20": None if evaluation is None else evaluation.rate,
+        "trials": [
+            {k: getattr(t, k) for k in ("kind", "experience_s", "predicted_cost", "actual_cost", "solved",
+                                         "gp_wall_s", "search_wall_s", "search_iterations")}
+            for t in res.trials
+        ],
+        "run_dir": str(out),
+    }
+
+
+def calibration_plot(name: str, run_dir: Path) -> Path | None:
+    from pilco_casadi import plotting
+    from pilco_casadi.trajectory import Trajectory
+
+    preds = sorted(run_dir.glob("prediction_*.npz"))
+    if not preds:
+        return None
+    last = preds[-1]
+    index = int(last.stem.split("_")[1])
+    p = np.load(last, allow_pickle=False)
+    tr = Trajectory.load(run_dir / f"trial_{index:02d}.npz")
+    path = RESULTS / f"learning_{name}_calibration.png"
+    plotting.plot_cost_calibration(p["cost_mean"], np.sqrt(np.maximum(p["cost_var"], 0.0)), tr.costs, path=path,
+                                   times=tr.times)
+    return path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenarios", nargs="+")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--trials", type=int, default=None, help="learned trials per run (default: the scenario's)")
+    ap.add_argument("--centres", type=int, default=None)
+    ap.add_argument("--optimizer", choices=["lbfgs", "ipopt"], default="lbfgs")
+    ap.add_argument("--max-iter", type=int, default=150)
+    ap.add_argument("--max-search-time", type=float, default=600.0)
+    ap.add_argument("--all-trials", action="store_true", help="do not stop at the first solved trial")
+    ap.add_argument("--runs", default="runs/benchmark")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    out_file = RESULTS / "learning.json"
+    data = json.loads(out_file.read_text()) if out_file.exists() else {}
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        commit = ""
+    for name in args.scenarios:
+        runs = []
+        for seed in args.seeds:
+            t0 = time.perf_counter()
+            runs.append(run_one(name, seed, args))
+            r = runs[-1]
+            print(f"{name} seed {seed}: solved={r['solved']} experience={r['experience_to_solve_s']} "
+                  f"wall={time.perf_counter() - t0:.0f}s success={r['success_rate_20']}", flush=True)
+        solved = [r for r in runs if r["solved"]]
+        entry = {
+            "settings": {k: getattr(args, k) for k in ("trials", "centres", "optimizer", "max_iter", "max_search_time")},
+            "commit": commit,
+            "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_avg_1min": os.getloadavg()[0]},
+            "n_seeds": len(runs),
+            "n_solved": len(solved),
+            "median_experience_to_solve_s": statistics.median([r["experience_to_solve_s"] for r in solved]) if solved else None,
+            "median_wall_s": statistics.median([r["wall_s"] for r in runs]),
+            "median_search_wall_s": statistics.median([r["median_search_wall_s"] for r in runs if r["median_search_wall_s"]] or [0.0]),
+            "runs": runs,
+        }
+        plot = calibration_plot(name, Path(runs[0]["run_dir"]))
+        entry["calibration_plot"] = None if plot is None else str(plot.relative_to(RESULTS.parent.parent))
+        data[name] = entry
+        out_file.write_text(json.dumps(data, indent=2))
+        print(f"{name}: {entry['n_solved']}/{entry['n_seeds']} solved, median experience "
+              f"{entry['median_experience_to_solve_s']} s, median wall {entry['median_wall_s']:.0f} s -> {out_file}")
+
+
+if __name__ == "__main__":
+    main()
