@@ -21,8 +21,14 @@ analytic gradient ``0.5 tr((K^{-1} - a a^T) dK/dtheta)``.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import functools
+import glob
+import os
 import time
 import warnings
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import casadi
@@ -129,6 +135,47 @@ def cholesky_jitter(
     )
 
 
+@functools.lru_cache(maxsize=1)
+def _openblas_thread_setters() -> tuple[Callable[[int], int], ...]:
+    """``openblas_set_num_threads_local`` of the OpenBLAS copies bundled with NumPy and SciPy wheels.
+
+    The setting is per calling thread and returns the previous value (OpenBLAS >= 0.3.27). Empty when
+    the libraries are elsewhere or older: the thread limit is then not applied.
+    """
+    setters = []
+    for pkg in (np, scipy):
+        root = os.path.dirname(os.path.dirname(os.path.abspath(pkg.__file__)))
+        for pattern in (f"{pkg.__name__}.libs/*openblas*", f"{pkg.__name__}/.dylibs/*openblas*"):
+            for path in sorted(glob.glob(os.path.join(root, pattern))):
+                try:
+                    fn = ctypes.CDLL(path).openblas_set_num_threads_local
+                except (OSError, AttributeError):
+                    continue
+                fn.argtypes = [ctypes.c_int]
+                fn.restype = ctypes.c_int
+                setters.append(fn)
+    return tuple(setters)
+
+
+@contextlib.contextmanager
+def _blas_threads(count: int | None) -> Iterator[None]:
+    """Limit OpenBLAS to ``count`` threads for the calling thread inside the block (``None``: no change).
+
+    On a shared two-core machine, two OpenBLAS threads per process stall each other under load: GP
+    training at n = 200, D = 6, E = 4 measured 50 s with the default two threads against 0.5 s with one.
+    """
+    if count is None:
+        yield
+        return
+    setters = _openblas_thread_setters()
+    previous = [fn(count) for fn in setters]
+    try:
+        yield
+    finally:
+        for fn, old in zip(setters, previous):
+            fn(old)
+
+
 def _inverse_from_cholesky(L: np.ndarray) -> np.ndarray:
     """Symmetric ``(L L^T)^{-1}`` (n, n) from a lower Cholesky factor (LAPACK ``potri``, n^3 / 3 flops
     beyond the factor; ``cho_solve`` with the identity costs three times as many)."""
@@ -187,13 +234,16 @@ def kernel_factors(X: ArrayLike, Y: ArrayLike, log_hyp: ArrayLike) -> tuple[np.n
     -------
     beta : (n, E) array, ``beta[:, a] = (K_a + sigma_a^2 I)^{-1} Y[:, a]``
     iK : (E, n, n) array, ``iK[a] = (K_a + sigma_a^2 I)^{-1}`` (symmetric), from the Cholesky factor
+
+    The factorisation runs with one OpenBLAS thread for the calling thread (see :class:`GPSettings`).
     """
     X = as_matrix("X", X)
     n, D = X.shape
     Y = as_matrix("Y", Y, n)
     E = Y.shape[1]
     log_hyp = as_matrix("log_hyp", log_hyp, E, D + 2)
-    _, beta, iK, _ = _factorise(X, Y, log_hyp)
+    with _blas_threads(1):
+        _, beta, iK, _ = _factorise(X, Y, log_hyp)
     return beta, iK
 
 
@@ -224,6 +274,10 @@ class GPSettings:
         L-BFGS-B relative objective-decrease tolerance.
     max_jitter_tries : int
         Jitter escalations allowed per Cholesky factorisation (see :func:`cholesky_jitter`).
+    blas_threads : int or None
+        OpenBLAS threads of the calling thread while training, factorising and predicting (a
+        thread-local setting, restored afterwards); ``None`` leaves the process setting alone. One thread
+        is the default because two threads per process stall under load on a shared two-core machine.
     """
 
     max_iter: int = 300
@@ -234,6 +288,7 @@ class GPSettings:
     gtol: float = 1e-5
     ftol: float = 2.2e-9
     max_jitter_tries: int = 8
+    blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if int(self.max_iter) != self.max_iter or self.max_iter < 0:
@@ -252,6 +307,8 @@ class GPSettings:
                 raise ValueError(f"{name}: expected a finite number > 0, got {v!r}")
         if int(self.max_jitter_tries) != self.max_jitter_tries or self.max_jitter_tries < 0:
             raise ValueError(f"max_jitter_tries: expected a non-negative integer, got {self.max_jitter_tries!r}")
+        if self.blas_threads is not None and (int(self.blas_threads) != self.blas_threads or self.blas_threads < 1):
+            raise ValueError(f"blas_threads: expected None or a positive integer, got {self.blas_threads!r}")
         self.max_iter = int(self.max_iter)
         self.penalty_power = int(self.penalty_power)
         self.max_jitter_tries = int(self.max_jitter_tries)
@@ -381,7 +438,7 @@ def _nlml_single(
 
 
 def negative_log_marginal_likelihood(
-    X: ArrayLike, Y: ArrayLike, log_hyp: ArrayLike, *, max_jitter_tries: int = 8
+    X: ArrayLike, Y: ArrayLike, log_hyp: ArrayLike, *, max_jitter_tries: int = 8, blas_threads: int | None = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """Negative log marginal likelihood of each output and its analytic gradient.
 
@@ -393,6 +450,7 @@ def negative_log_marginal_likelihood(
     Y : (n, E) array, training targets
     log_hyp : (E, D + 2) array, log hyperparameters (layout in the module docstring)
     max_jitter_tries : int, jitter escalations allowed per Cholesky factorisation
+    blas_threads : int or None, OpenBLAS threads of the calling thread meanwhile (see :class:`GPSettings`)
 
     Returns
     -------
@@ -405,12 +463,13 @@ def negative_log_marginal_likelihood(
     Xc = X - np.mean(X, axis=0)  # the kernel depends on differences only; centring helps the gradient
     nlml = np.empty(E)
     grad = np.empty((E, D + 2))
-    for a in range(E):
-        f, g = _nlml_single(
-            Xc, Y[:, a], log_hyp[a], gradient=True, max_tries=max_jitter_tries, name=f"K + sigma^2 I of output {a}"
-        )
-        nlml[a] = f
-        grad[a] = g
+    with _blas_threads(blas_threads):
+        for a in range(E):
+            f, g = _nlml_single(
+                Xc, Y[:, a], log_hyp[a], gradient=True, max_tries=max_jitter_tries, name=f"K + sigma^2 I of output {a}"
+            )
+            nlml[a] = f
+            grad[a] = g
     return nlml, grad
 
 
@@ -593,10 +652,11 @@ def train_gp(
     nfev = np.zeros(E, dtype=int)
     conv = np.zeros(E, dtype=bool)
     messages: list[str] = []
-    for a in range(E):
-        x, f, fo, k, m, c, msg = _train_single(Xc, Y[:, a], theta0[a], log_std_x, settings, a)
-        out[a], nlml[a], obj[a], nit[a], nfev[a], conv[a] = x, f, fo, k, m, c
-        messages.append(msg)
+    with _blas_threads(settings.blas_threads):
+        for a in range(E):
+            x, f, fo, k, m, c, msg = _train_single(Xc, Y[:, a], theta0[a], log_std_x, settings, a)
+            out[a], nlml[a], obj[a], nit[a], nfev[a], conv[a] = x, f, fo, k, m, c
+            messages.append(msg)
     return TrainResult(
         log_hyp=out,
         nlml=nlml,
@@ -673,7 +733,8 @@ class GPModel:
         return self._set(X, Y, log_hyp.copy(), None)
 
     def _set(self, X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray, result: TrainResult | None) -> GPModel:
-        chols, beta, iK, nlml = _factorise(X, Y, log_hyp, self.settings.max_jitter_tries)
+        with _blas_threads(self.settings.blas_threads):
+            chols, beta, iK, nlml = _factorise(X, Y, log_hyp, self.settings.max_jitter_tries)
         self.X_ = X.copy()
         self.Y_ = Y.copy()
         self.log_hyp_ = log_hyp
@@ -716,13 +777,19 @@ class GPModel:
             (clipped at 0), plus ``sigma_a^2`` when ``include_noise``
         """
         self._check_fitted()
-        n, D = self.X_.shape
+        D = self.X_.shape[1]
         E = self.Y_.shape[1]
         Xs = as_matrix("Xs", Xs, None, D)
         m = Xs.shape[0]
         mean = np.empty((m, E))
         var = np.empty((m, E))
-        for a in range(E):
+        with _blas_threads(self.settings.blas_threads):
+            self._predict_into(Xs, include_noise, mean, var)
+        return mean, var
+
+    def _predict_into(self, Xs: np.ndarray, include_noise: bool, mean: np.ndarray, var: np.ndarray) -> None:
+        D = self.X_.shape[1]
+        for a in range(self.Y_.shape[1]):
             theta = self.log_hyp_[a]
             Ks = se_kernel(self.X_, Xs, theta[:D], theta[D])  # (n, m)
             mean[:, a] = Ks.T @ self.beta_[:, a]
@@ -732,7 +799,6 @@ class GPModel:
             if include_noise:
                 v += np.exp(2.0 * theta[D + 1])
             var[:, a] = v
-        return mean, var
 
     def moment_inputs(self) -> dict[str, np.ndarray]:
         """Data inputs of the moment-matching graph ``moments.gp_moments_function(n, D, E)``.

@@ -425,7 +425,14 @@ def test_bad_prediction_and_factor_input_raises_value_error_naming_argument(smoo
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("max_iter", -1), ("snr_max", 1.0), ("ell_ratio_max", np.inf), ("penalty_power", 3), ("gtol", 0.0)],
+    [
+        ("max_iter", -1),
+        ("snr_max", 1.0),
+        ("ell_ratio_max", np.inf),
+        ("penalty_power", 3),
+        ("gtol", 0.0),
+        ("blas_threads", 0),
+    ],
 )
 def test_bad_settings_raise_value_error_naming_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -435,3 +442,47 @@ def test_bad_settings_raise_value_error_naming_field(field, value):
 def test_predict_before_fit_raises():
     with pytest.raises(RuntimeError, match="fit"):
         GPModel().predict(np.zeros((1, 2)))
+
+
+# ------------------------------------------------------------------------------------------------
+# BLAS threads
+# ------------------------------------------------------------------------------------------------
+
+
+def _numpy_openblas_thread_count() -> int | None:
+    import ctypes
+    import glob
+    import os
+
+    root = os.path.dirname(os.path.dirname(np.__file__))
+    for path in glob.glob(os.path.join(root, "numpy.libs", "*openblas*")):
+        lib = ctypes.CDLL(path)
+        for getter in ("scipy_openblas_get_num_threads64_", "openblas_get_num_threads64_", "openblas_get_num_threads"):
+            if hasattr(lib, getter):
+                fn = getattr(lib, getter)
+                fn.restype = ctypes.c_int
+                return int(fn())
+    return None
+
+
+def test_training_runs_with_one_blas_thread_and_restores_the_setting(smooth_data, monkeypatch):
+    before = _numpy_openblas_thread_count()
+    if before is None or not gp._openblas_thread_setters():
+        pytest.skip("NumPy is not linked to an OpenBLAS with a thread-local setting")
+    X, Y = smooth_data
+    seen: list[int | None] = []
+    original = gp._nlml_single
+
+    def recording(*args, **kw):
+        seen.append(_numpy_openblas_thread_count())
+        return original(*args, **kw)
+
+    monkeypatch.setattr(gp, "_nlml_single", recording)
+    with pytest.warns(RuntimeWarning, match="did not converge"):  # three iterations are not enough
+        train_gp(X[:40], Y[:40], settings=GPSettings(max_iter=3))
+    assert seen and set(seen) == {1}
+    assert _numpy_openblas_thread_count() == before
+    seen.clear()
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        train_gp(X[:40], Y[:40], settings=GPSettings(max_iter=3, blas_threads=None))
+    assert set(seen) == {before}
