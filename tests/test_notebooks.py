@@ -1,0 +1,95 @@
+"""Specifications of the notebooks: each jupytext percent file in ``notebooks/`` runs top to bottom.
+
+Each notebook is converted with jupytext and executed by nbclient in a fresh ``python3`` kernel with
+``CI=true`` in the environment (the notebooks then shrink their loops: fewer trials, centres and
+iterations) and ``PILCO_NOTEBOOK_OUT`` pointing at a temporary folder, which receives every file a
+notebook writes. A notebook fails its test when any cell raises, when it runs longer than its budget,
+or when it does not write the figures it promises.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+jupytext = pytest.importorskip("jupytext", reason="the test extra installs jupytext")
+nbclient = pytest.importorskip("nbclient", reason="the test extra installs nbclient")
+
+NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+
+# Wall-time budget of one notebook with CI set. The slowest (cart-pole, two learned trials) measured about
+# 60 s on the shared 2-core machine under a load average of 4 to 6; the budget leaves a factor of 4 for a
+# busier machine while still catching a notebook whose CI settings were forgotten (the full settings run for
+# an hour or more).
+BUDGET_S = 240.0
+
+# The figures (relative to PILCO_NOTEBOOK_OUT) each notebook must write: a notebook that ran but drew
+# nothing, or skipped its plots, fails here.
+EXPECTED = {
+    "01_cartpole_swing_up.py": [
+        "01_cartpole_swing_up/learning_curve.png",
+        "01_cartpole_swing_up/trajectory.png",
+        "01_cartpole_swing_up/cost_calibration.png",
+        "01_cartpole_swing_up/snapshots.png",
+        "01_cartpole_swing_up/last_trial.gif",
+        "01_cartpole_swing_up/run/policy.casadi",
+    ],
+}
+
+
+def notebook_files() -> list[str]:
+    return sorted(p.name for p in NOTEBOOKS.glob("[0-9][0-9]_*.py"))
+
+
+def test_every_notebook_has_its_expected_outputs_listed():
+    assert notebook_files() == sorted(EXPECTED)
+
+
+@pytest.mark.parametrize("name", notebook_files())
+def test_notebook_is_a_percent_script_without_outputs(name):
+    text = (NOTEBOOKS / name).read_text()
+    assert "format_name: percent" in text.split("# %%", 1)[0], "jupytext header missing"
+    nb = jupytext.reads(text, fmt="py:percent")
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert code and all(not c.get("outputs") for c in code)
+    assert any(c.cell_type == "markdown" for c in nb.cells)
+    # the loops must shrink under CI: every notebook reads the variable
+    assert 'os.environ.get("CI"' in text
+
+
+def test_python3_kernel_is_installed():
+    from jupyter_client.kernelspec import KernelSpecManager
+
+    spec = KernelSpecManager().get_kernel_spec("python3")
+    assert spec.language == "python"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", notebook_files())
+def test_notebook_runs_top_to_bottom_with_ci_settings(name, tmp_path, monkeypatch):
+    monkeypatch.setenv("CI", "true")
+    monkeypatch.setenv("PILCO_NOTEBOOK_OUT", str(tmp_path))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    nb = jupytext.read(NOTEBOOKS / name, fmt="py:percent")
+    client = nbclient.NotebookClient(
+        nb, timeout=int(BUDGET_S), kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}},
+    )
+    t0 = time.perf_counter()
+    client.execute()
+    wall = time.perf_counter() - t0
+    print(f"{name}: {wall:.1f} s")
+    assert wall < BUDGET_S, f"{name} took {wall:.0f} s with CI set (budget {BUDGET_S:.0f} s)"
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
+    assert not errors
+    for rel in EXPECTED[name]:
+        path = tmp_path / rel
+        assert path.is_file() and path.stat().st_size > 0, f"{name} did not write {rel}"
+    figures = os.environ.get("PILCO_NOTEBOOK_FIGURES")
+    if figures:  # keep one look at the figures for a human check
+        import shutil
+
+        dest = Path(figures) / Path(name).stem
+        shutil.copytree(tmp_path, dest, dirs_exist_ok=True)
