@@ -109,8 +109,80 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_learn)
 
 
+def _cmd_check(args: argparse.Namespace) -> int:
+    from pilco_casadi.analysis import CheckSettings, check_run
+    from pilco_casadi.plotting import plot_poles
+
+    try:
+        report = check_run(args.run_dir, CheckSettings(roa=not args.no_roa, seed=args.seed))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"pilco-casadi check: {exc}", file=sys.stderr)
+        return 2
+    print(report)
+    from pathlib import Path
+
+    out = Path(args.run_dir) / "poles.png"
+    plot_poles(report.closed.sys, out, reference_poles=report.lqr_poles, labels=("learned policy", "LQR"),
+               title=f"{report.scenario}: closed-loop poles at the target (spectral radius {report.spectral_radius:.3f})")
+    print(f"poles plot: {out}")
+    return 0 if report.stable else 1
+
+
+def _add_check(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "check",
+        help="linearise plant and policy at the target, compare with LQR, estimate the region of attraction",
+        description="Read RUN_DIR/summary.json and RUN_DIR/policy.casadi, linearise the plant (CasADi Jacobians, "
+        "zero-order hold) and the policy at the target equilibrium, print closed-loop poles, spectral radius, "
+        "the LQR gain and poles for the cost's quadratic weights and the region of attraction of the nonlinear "
+        "closed loop; save RUN_DIR/poles.png. Exit status 1 when the linearised closed loop is unstable.",
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="folder written by `pilco-casadi learn`")
+    p.add_argument("--no-roa", action="store_true", help="skip the region-of-attraction simulations")
+    p.add_argument("--seed", type=int, default=0, help="seed of the perturbation directions (default 0)")
+    p.set_defaults(func=_cmd_check)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from pilco_casadi.export import compile_c, export_c, export_fmu, load_policy
+
+    run = Path(args.run_dir)
+    try:
+        policy = load_policy(run / "policy.casadi")
+        summary = json.loads((run / "summary.json").read_text())
+        states, actions = list(summary["state_names"]), list(summary["action_names"])
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        print(f"pilco-casadi export: {exc}", file=sys.stderr)
+        return 2
+    want_c, want_fmu = args.c or not args.fmu, args.fmu or not args.c
+    if want_c:
+        c_file = export_c(policy, run, "policy")
+        lib = compile_c(c_file)
+        print(f"C code: {c_file}, {c_file.with_suffix('.h')}; shared library: {lib}")
+    if want_fmu:
+        fmu = export_fmu(policy, run / "policy.fmu", states, actions)
+        print(f"policy FMU (FMI 3.0 model exchange, inputs {states}, outputs {actions}): {fmu}")
+    return 0
+
+
+def _add_export(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "export",
+        help="export a run's policy as C code and shared library, and as an FMU",
+        description="Write RUN_DIR/policy.c, policy.h and policy.so (--c) and RUN_DIR/policy.fmu (--fmu) from "
+        "RUN_DIR/policy.casadi; both when neither flag is given.",
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="folder written by `pilco-casadi learn`")
+    p.add_argument("--c", action="store_true", help="C source, header and shared library")
+    p.add_argument("--fmu", action="store_true", help="FMI 3.0 model-exchange FMU (inputs: state, outputs: action)")
+    p.set_defaults(func=_cmd_export)
+
+
 #: Functions adding one subcommand each to the parser, in the order of ``--help``.
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_build_fmus, _add_learn]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_build_fmus, _add_learn, _add_check, _add_export]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,417 @@
+"""Export a learned policy: CasADi file, C source and shared library, FMU; closed-loop co-simulation.
+
+A learned policy is a :class:`casadi.Function` ``x`` (Dx, 1) -> ``u`` (U, 1) (bounded, saved by the
+learner as ``policy.casadi``, CasADi's own text serialisation). From it:
+
+- :func:`export_c` writes C code with CasADi's :class:`casadi.CodeGenerator` (a ``.c`` and a ``.h``,
+  library only, no ``main``); :func:`compile_c` compiles it into a shared library that
+  ``casadi.external`` or ctypes can load. The C entry point has CasADi's calling convention
+  (``int <name>(const double** arg, double** res, long long int* iw, double* w, int mem)``, with the
+  work-size queries ``<name>_work`` etc. declared in the header).
+- :func:`export_fmu` writes an FMI 3.0 model-exchange FMU without states whose inputs are the plant
+  states and whose outputs are the actions, with :class:`casadi.DaeBuilder` and the compile, fix and
+  pack helpers of :mod:`pilco_casadi.fmu_build`; it passes ``fmpy.validate_fmu``.
+- :func:`cosimulate` drives a plant FMU and a policy FMU together with fmpy, sample by sample.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tempfile
+import types
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ._validation import as_vector
+
+__all__ = [
+    "load_policy",
+    "export_c",
+    "compile_c",
+    "export_fmu",
+    "PolicyFMU",
+    "cosimulate",
+]
+
+
+def _dims(policy_fn: Any, name: str = "policy_fn") -> tuple[int, int]:
+    if not isinstance(policy_fn, ca.Function):
+        raise ValueError(f"{name}: expected a casadi.Function x (Dx, 1) -> u (U, 1), got {type(policy_fn).__name__}")
+    if policy_fn.n_in() != 1 or policy_fn.n_out() != 1:
+        raise ValueError(
+            f"{name}: expected one input (Dx, 1) and one output (U, 1), got {policy_fn.n_in()} inputs and "
+            f"{policy_fn.n_out()} outputs"
+        )
+    si, so = policy_fn.size_in(0), policy_fn.size_out(0)
+    if si[1] != 1 or so[1] != 1 or si[0] < 1 or so[0] < 1:
+        raise ValueError(f"{name}: expected a column input (Dx, 1) and output (U, 1), got {si} and {so}")
+    return int(si[0]), int(so[0])
+
+
+def load_policy(path: str | os.PathLike) -> ca.Function:
+    """Load a policy saved with ``casadi.Function.save`` (e.g. a run's ``policy.casadi``).
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.casadi`` file.
+
+    Returns
+    -------
+    casadi.Function
+        ``x`` (Dx, 1) -> ``u`` (U, 1).
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file does not exist.
+    ValueError
+        If the file is not a serialised Function, or the Function is not one column in, one column out.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"path: no policy file at {p}")
+    try:
+        fn = ca.Function.load(str(p))
+    except RuntimeError as exc:
+        raise ValueError(f"path: {p} is not a serialised casadi.Function: {str(exc).splitlines()[0]}") from exc
+    _dims(fn, "path")
+    return fn
+
+
+def _named(policy_fn: ca.Function, name: str) -> ca.Function:
+    """The policy under another Function name (the C symbol), with the same input and output names."""
+    if policy_fn.name() == name:
+        return policy_fn
+    Dx, _ = _dims(policy_fn)
+    x = ca.SX.sym("x", Dx) if policy_fn.is_a("SXFunction") else ca.MX.sym("x", Dx)
+    return ca.Function(name, [x], [policy_fn(x)], policy_fn.name_in(), policy_fn.name_out())
+
+
+def _c_identifier(name: str, what: str = "name") -> str:
+    if not name or not (name[0].isalpha() or name[0] == "_") or not all(c.isalnum() or c == "_" for c in name):
+        raise ValueError(f"{what}: expected a C identifier (letters, digits, underscores), got {name!r}")
+    return name
+
+
+def export_c(policy_fn: ca.Function, out_dir: str | os.PathLike, name: str = "policy") -> Path:
+    """Write the policy as C code with CasADi's code generator.
+
+    Parameters
+    ----------
+    policy_fn : casadi.Function
+        ``x`` (Dx, 1) -> ``u`` (U, 1).
+    out_dir : path-like
+        Folder receiving ``<name>.c`` and ``<name>.h`` (created if missing).
+    name : str
+        File stem and C function name (a C identifier).
+
+    Returns
+    -------
+    pathlib.Path
+        The ``.c`` file. It defines ``<name>`` and its companions (``<name>_work``, ``<name>_n_in``,
+        ``<name>_incref``, ...), declared in ``<name>.h``; no ``main``.
+    """
+    _dims(policy_fn)
+    _c_identifier(name)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": True, "main": False, "mex": False})
+    cg.add(_named(policy_fn, name))
+    cg.generate(str(out) + os.sep)
+    c_file = out / f"{name}.c"
+    if not c_file.is_file() or not (out / f"{name}.h").is_file():
+        raise RuntimeError(f"code generation did not write {name}.c and {name}.h into {out}")
+    return c_file
+
+
+def compile_c(
+    c_file: str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    *,
+    compiler: str = "gcc",
+    flags: Sequence[str] = ("-O2",),
+) -> Path:
+    """Compile generated C code into a shared library.
+
+    Parameters
+    ----------
+    c_file : path-like
+        A ``.c`` file from :func:`export_c`.
+    out : path-like, optional
+        The library to write; default ``<c_file without .c>.so`` beside the source.
+    compiler : str
+        C compiler on PATH.
+    flags : sequence of str
+        Extra flags (``-shared -fPIC`` and ``-lm`` are always added). Flags that change floating-point
+        semantics (``-ffast-math``) would break the equality with the Function.
+
+    Returns
+    -------
+    pathlib.Path
+        The shared library, loadable with ``casadi.external(name, str(path))``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the source or the compiler is missing.
+    RuntimeError
+        If compilation fails (the compiler's message is included).
+    """
+    src = Path(c_file)
+    if not src.is_file():
+        raise FileNotFoundError(f"c_file: no C source at {src}")
+    cc = shutil.which(compiler)
+    if cc is None:
+        raise FileNotFoundError(f"compiler: {compiler!r} is not on PATH")
+    lib = Path(out) if out is not None else src.with_suffix(".so")
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [cc, "-shared", "-fPIC", *flags, str(src), "-o", str(lib), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr}")
+    return lib
+
+
+# -- FMU ---------------------------------------------------------------------------------------------
+def _names(label: str, names: Sequence[str], count: int) -> list[str]:
+    if isinstance(names, str) or not all(isinstance(n, str) and n for n in names):
+        raise ValueError(f"{label}: expected a sequence of {count} variable names, got {names!r}")
+    names = list(names)
+    if len(names) != count:
+        raise ValueError(f"{label}: expected {count} names, got {len(names)} ({names})")
+    if len(set(names)) != count:
+        raise ValueError(f"{label}: expected distinct names, got {names}")
+    return names
+
+
+def export_fmu(
+    policy_fn: ca.Function,
+    path: str | os.PathLike,
+    state_names: Sequence[str],
+    action_names: Sequence[str],
+    *,
+    model_name: str = "policy",
+    description: str = "Learned state-feedback policy u = pi(x)",
+) -> Path:
+    """Export the policy as an FMI 3.0 model-exchange FMU.
+
+    Parameters
+    ----------
+    policy_fn : casadi.Function
+        ``x`` (Dx, 1) -> ``u`` (U, 1).
+    path : path-like
+        The ``.fmu`` file to write (replaced if present).
+    state_names : sequence of str
+        Dx names of the FMU inputs (the plant state, in the order of ``x``).
+    action_names : sequence of str
+        U names of the FMU outputs (the actions).
+    model_name : str
+        Model identifier of the FMU (a C identifier; also the name of its shared library).
+    description : str
+        Text of the model description's ``description`` attribute.
+
+    Returns
+    -------
+    pathlib.Path
+        The FMU: no continuous states, Dx inputs (start 0), U outputs defined by the policy
+        expression; it has passed ``fmpy.validate_fmu``.
+
+    Notes
+    -----
+    The archive is built like the plant FMUs (:mod:`pilco_casadi.fmu_build`): ``DaeBuilder.export_fmu``,
+    the model-description fix (legal names for CasADi's ``__assign__`` helper variables, a description),
+    ``compile_fmu`` against fmpy's FMI 3 headers, ``pack_fmu``, validation.
+    """
+    from fmpy.validation import validate_fmu
+
+    from . import fmu_build as fb
+
+    Dx, U = _dims(policy_fn)
+    xs_names = _names("state_names", state_names, Dx)
+    us_names = _names("action_names", action_names, U)
+    if set(xs_names) & set(us_names):
+        raise ValueError(f"action_names: expected names distinct from the state names, got {sorted(set(xs_names) & set(us_names))} in both")
+    _c_identifier(model_name, "model_name")
+    target = Path(path).expanduser().resolve()
+    if target.suffix != ".fmu":
+        raise ValueError(f"path: expected a file name ending in .fmu, got {str(target)!r}")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    dae = ca.DaeBuilder(model_name)
+    xs = [dae.add(n, "input", "continuous", {"start": 0.0, "description": f"plant state {n}"}) for n in xs_names]
+    us = [dae.add(n, "output", "continuous", {"description": f"action {n} of the policy"}) for n in us_names]
+    u_expr = policy_fn(ca.vertcat(*xs))
+    for k, u in enumerate(us):
+        dae.eq(u, u_expr[k])
+    with tempfile.TemporaryDirectory(prefix=f"pilco-policy-fmu-{model_name}-") as tmp:
+        work = Path(tmp)
+        with fb._working_directory(work):
+            files = dict(dae.export_fmu({"no_warning": True, "with_serialization": True}))
+            # _fix_model_description reads only the description of its model argument
+            fb._fix_model_description(work / "modelDescription.xml", types.SimpleNamespace(description=description))
+            # -fPIC restates the plugin default the flags replace; CasADi's wrapper passes zero-length
+            # state arrays to fmi3GetFloat64 for a model without states, which gcc flags as an over-read
+            compile_opts = {"include_dirs": [fb._fmi_include_dir()],
+                            "compiler_options": {"flags": ["-fPIC", "-O2", "-Wno-stringop-overread"]}}
+            files = dae.compile_fmu(files, compile_opts)
+            packed = work / f"{model_name}.fmu"
+            dae.pack_fmu(files, {"path": str(packed)})
+        problems = validate_fmu(str(packed))
+        if problems:
+            raise RuntimeError(f"{model_name}: the exported policy FMU fails validation: {problems}")
+        partial = target.with_name(f".{target.name}.{uuid.uuid4().hex[:8]}.partial")
+        shutil.copyfile(packed, partial)
+        os.replace(partial, target)
+    return target
+
+
+class PolicyFMU:
+    """A policy FMU (inputs: state, outputs: action) instantiated with fmpy, evaluated on demand.
+
+    Parameters
+    ----------
+    path : path-like
+        An FMI 3.0 model-exchange FMU such as :func:`export_fmu` writes.
+    state_names : sequence of str
+        Names of its Dx inputs, in the order of the state vector.
+    action_names : sequence of str
+        Names of its U outputs.
+
+    Notes
+    -----
+    The instance is initialised once and left in continuous-time mode; :meth:`__call__` sets the inputs
+    (``fmi3SetFloat64``) and reads the outputs (``fmi3GetFloat64``), which the FMU computes from the
+    inputs it was given. Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, path: str | os.PathLike, state_names: Sequence[str], action_names: Sequence[str]) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi3 import FMU3Model
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"path: no FMU file at {self.path}")
+        md = read_model_description(str(self.path))
+        if not md.fmiVersion.startswith("3") or md.modelExchange is None:
+            raise ValueError(f"path: expected an FMI 3.0 model-exchange FMU, got FMI {md.fmiVersion} of {self.path.name}")
+        by_name = {v.name: v for v in md.modelVariables}
+        self.state_names = list(state_names)
+        self.action_names = list(action_names)
+        for label, names, causality in (("state_names", self.state_names, "input"), ("action_names", self.action_names, "output")):
+            for n in names:
+                v = by_name.get(n)
+                if v is None or v.causality != causality:
+                    raise ValueError(f"{label}: {n!r} is not an {causality} of {self.path.name}; its variables are {sorted(by_name)}")
+        self._in = [by_name[n].valueReference for n in self.state_names]
+        self._out = [by_name[n].valueReference for n in self.action_names]
+        self._dir = tempfile.mkdtemp(prefix="pilco_policy_fmu_")
+        self._fmu = None
+        cwd = os.getcwd()
+        try:
+            extract(str(self.path), unzipdir=self._dir)
+            fmu = FMU3Model(guid=md.guid, unzipDirectory=self._dir, modelIdentifier=md.modelExchange.modelIdentifier,
+                            instanceName=f"policy_{uuid.uuid4().hex[:8]}")
+            fmu.instantiate()
+            self._fmu = fmu
+            fmu.enterInitializationMode(startTime=0.0)
+            fmu.exitInitializationMode()
+            for _ in range(100):  # event iteration at the start (the policy has no discrete states)
+                need = fmu.updateDiscreteStates()[0]
+                if not need:
+                    break
+            fmu.enterContinuousTimeMode()
+        except BaseException:
+            os.chdir(cwd)
+            self.close()
+            raise
+        os.chdir(cwd)
+
+    def __call__(self, x: Any) -> np.ndarray:
+        """Action at state ``x``.
+
+        Parameters
+        ----------
+        x : array_like, shape (Dx,)
+
+        Returns
+        -------
+        numpy.ndarray, shape (U,)
+        """
+        if self._fmu is None:
+            raise RuntimeError(f"the policy FMU {self.path.name} is closed")
+        xv = as_vector("x", np.asarray(x, dtype=float).reshape(-1), len(self._in))
+        self._fmu.setFloat64(self._in, [float(v) for v in xv])
+        return np.array(self._fmu.getFloat64(self._out), dtype=float)
+
+    def close(self) -> None:
+        """Free the instance and the unpacked files (idempotent)."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            try:
+                fmu.terminate()
+            except Exception:
+                pass
+            fmu.freeInstance()
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def __enter__(self) -> "PolicyFMU":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def cosimulate(plant_fmu: str | os.PathLike, policy_fmu: str | os.PathLike, scenario: Any, steps: int, x0: Any):
+    """Closed-loop co-simulation of a plant FMU and a policy FMU, stepped together with fmpy.
+
+    At each sample instant t_k = k dt the policy FMU's inputs are set to the plant state x(t_k), its
+    outputs u_k are read, and the plant FMU is integrated from t_k to t_k + dt with u_k held (zero-order
+    hold, :class:`~pilco_casadi.plant.FMUPlant`: CVODE on model-exchange FMUs, re-initialised at each
+    sample instant). The actions are clipped to the scenario's bounds as in learning (the learned policies
+    are bounded already).
+
+    Parameters
+    ----------
+    plant_fmu : path-like
+        The plant FMU (variables ``scenario.state`` and ``scenario.action``).
+    policy_fmu : path-like
+        A policy FMU from :func:`export_fmu` with inputs ``scenario.state`` and outputs ``scenario.action``.
+    scenario : Scenario
+        Supplies names, ``dt``, action bounds, FMU parameters and the immediate cost.
+    steps : int
+        Number of sampling intervals.
+    x0 : array_like, shape (Dx,)
+        Start state.
+
+    Returns
+    -------
+    Trajectory
+        ``steps + 1`` states with actions and immediate costs (no measurement noise).
+    """
+    from .plant import FMUPlant
+    from .scenarios import Scenario, immediate_cost
+
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    if int(steps) != steps or steps < 0:
+        raise ValueError(f"steps: expected a non-negative integer, got {steps!r}")
+    x_start = as_vector("x0", x0, scenario.Dx)
+    with PolicyFMU(policy_fmu, scenario.state, scenario.action) as pol, FMUPlant(
+        plant_fmu, scenario.state, scenario.action, scenario.dt, scenario.parameters or None,
+        action_bounds=(-scenario.u_max, scenario.u_max),
+        cost=lambda x: float(immediate_cost(scenario, np.asarray(x)[None])[0]),
+    ) as plant:
+        return plant.rollout(pol, x_start, int(steps))
