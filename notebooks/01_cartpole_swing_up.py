@@ -44,7 +44,8 @@ from IPython.display import Image, display
 from pilco_casadi import plotting
 from pilco_casadi.fmu_build import fmu_path
 from pilco_casadi.gp import GPSettings
-from pilco_casadi.learner import LearnSettings, is_solved, learn, open_plant
+from pilco_casadi.evaluation import success_rate
+from pilco_casadi.learner import LearnSettings, learn
 from pilco_casadi.optimize import PolicySearchSettings
 from pilco_casadi.scenarios import get_scenario
 from pilco_casadi.trajectory import Trajectory
@@ -186,22 +187,16 @@ display(Image(filename=str(gif)))
 
 # %%
 n_eval = 3 if CI else 20
-rng = np.random.default_rng(SEED + 1)
-policy = result.policy
-solved = []
-with open_plant(scenario) as plant:
-    for _ in range(n_eval):
-        x0 = rng.multivariate_normal(scenario.mu0, scenario.S0)
-        tr = plant.rollout(lambda x: np.asarray(policy(x)).ravel(), x0, scenario.steps,
-                           noise_std=scenario.noise_std, rng=rng)
-        solved.append(is_solved(scenario, tr.times, tr.costs))
-rate = float(np.mean(solved))
-print(f"success rate: {sum(solved)} of {n_eval} fresh rollouts solved ({rate:.0%})")
+evaluation = success_rate(scenario, result.policy, np.random.default_rng(SEED + 1), n_eval)
+rate = evaluation.rate
+print(f"success rate: {evaluation.n_solved} of {evaluation.n_rollouts} fresh rollouts solved ({rate:.0%}); "
+      f"trial costs {np.round(evaluation.costs, 1)}")
 
 # %%
 if result.solved:
     print(f"The cart-pole was solved after {result.experience_to_solve_s:.1f} s of experience "
-          f"(the paper reports 17.5 s); fresh-rollout success rate {rate:.0%}.")
+          f"(the paper's hardware cart-pole needed 17.5 s, with 2.5 s trials); "
+          f"fresh-rollout success rate {rate:.0%}.")
 else:
     print(f"Not solved in this run ({len(result.trials)} trials, {result.trials[-1].experience_s:.1f} s of "
           "experience)." + (" Expected with the CI settings." if CI else ""))
@@ -210,7 +205,7 @@ else:
 # **What this run shows.** With the full settings the learning curve should fall to a small actual cost
 # within a handful of trials, the last trial should stay inside its predicted band, and the fresh-rollout
 # success rate measures how reliable the learned swing-up is. With the CI settings (two learned trials,
-# 10 centres, 15 optimiser iterations) none of this can be expected: the pole keeps swinging near the
-# bottom, the actual cost stays near its maximum of 40, and the prediction bands widen quickly because the
+# 10 centres, 15 optimiser iterations) none of this can be expected: in our CI runs the pole kept swinging
+# near the bottom, the actual cost stays near its maximum of 40, and the prediction bands widen quickly because the
 # GP has seen only 80 to 120 transitions. The CI run checks that every step of the workflow works and
 # produces its files; it says nothing about how well PILCO learns the cart-pole.

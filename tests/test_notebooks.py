@@ -37,6 +37,14 @@ EXPECTED = {
         "01_cartpole_swing_up/last_trial.gif",
         "01_cartpole_swing_up/run/policy.casadi",
     ],
+    "02_pendubot.py": [
+        "02_pendubot/cost_landscape.png",
+        "02_pendubot/learning_curve.png",
+        "02_pendubot/trajectory.png",
+        "02_pendubot/snapshots.png",
+        "02_pendubot/last_trial.gif",
+        "02_pendubot/run/policy.casadi",
+    ],
 }
 
 
