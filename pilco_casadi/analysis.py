@@ -55,6 +55,7 @@ __all__ = [
     "linearise_policy",
     "closed_loop",
     "region_of_attraction",
+    "closed_loop_fixed_point",
     "quadratic_cost_weights",
     "check_run",
 ]
@@ -69,7 +70,7 @@ def _positive(name: str, value: Any) -> float:
 
 
 def _resolve_model(model_or_scenario: Any):
-    """(PlantModel, parameter values) from a PlantModel, a Scenario with a built-in FMU, or a model name."""
+    """The PlantModel of a PlantModel, of a Scenario with a built-in FMU (parameters applied), or of a model name."""
     from pilco_casadi.models import MODELS, PlantModel
 
     from .scenarios import Scenario
@@ -683,6 +684,63 @@ def region_of_attraction(
     return RegionOfAttraction(r_lo, r_hi, False, dirs, sc, count, settings)
 
 
+def closed_loop_fixed_point(
+    model_or_scenario: Any, policy_fn: ca.Function, x_guess: Any, *, tol: float = 1e-9, max_iter: int = 50
+) -> np.ndarray:
+    """Equilibrium of the nonlinear closed loop, ``f(x*, pi(x*)) = 0``, by Newton's method.
+
+    A learned policy need not output exactly ``u_eq`` at the target, so the closed loop rests at a nearby
+    state ``x*``. It is also the fixed point of the sampled loop with zero-order hold (a constant input
+    ``pi(x*)`` keeps ``x*`` at rest).
+
+    Parameters
+    ----------
+    model_or_scenario : PlantModel, Scenario or str
+        As in :func:`linearise_plant`.
+    policy_fn : casadi.Function
+        ``x`` (Dx, 1) -> ``u`` (U, 1).
+    x_guess : array_like, shape (Dx,)
+        Start of the iteration (e.g. the target equilibrium).
+    tol : float
+        Stop when ``max |f(x, pi(x))| <= tol`` (units of the state derivatives). Evaluating f and the policy
+        near the upright carries rounding errors of about 1e-12, so much smaller values cannot be met.
+    max_iter : int
+        Iteration cap.
+
+    Returns
+    -------
+    numpy.ndarray, shape (Dx,)
+        ``x*``; the Jacobian of the iteration is ``A + B K_pi`` (AD), solved, not inverted.
+
+    Raises
+    ------
+    RuntimeError
+        If Newton's method does not reach ``tol`` within ``max_iter`` steps or meets a singular Jacobian.
+    """
+    model = _resolve_model(model_or_scenario)
+    Dx, U = _policy_dims(policy_fn)
+    if (Dx, U) != (model.nx, model.nu):
+        raise ValueError(f"policy_fn: expected ({model.nx}, 1) -> ({model.nu}, 1), got ({Dx}, 1) -> ({U}, 1)")
+    x = as_vector("x_guess", x_guess, Dx).copy()
+    tol = _positive("tol", tol)
+    sym = ca.SX.sym("x", Dx) if policy_fn.is_a("SXFunction") else ca.MX.sym("x", Dx)
+    g = model.ode_nominal()(sym, policy_fn(sym))
+    fun = ca.Function("closed_loop_rhs", [sym], [g, ca.jacobian(g, sym)], ["x"], ["g", "J"])
+    for _ in range(int(max_iter)):
+        gv, Jv = (np.asarray(v, dtype=float) for v in fun(x))
+        gv = gv.reshape(-1)
+        if float(np.max(np.abs(gv))) <= tol:
+            return x
+        try:
+            x = x - np.linalg.solve(Jv.reshape(Dx, Dx), gv)
+        except np.linalg.LinAlgError as exc:
+            raise RuntimeError(f"closed-loop fixed point: singular Jacobian at x = {x}") from exc
+    gv = np.asarray(fun(x)[0], dtype=float).reshape(-1)
+    if float(np.max(np.abs(gv))) <= tol:
+        return x
+    raise RuntimeError(f"closed-loop fixed point: no convergence in {max_iter} Newton steps (|f| = {np.max(np.abs(gv)):.3g})")
+
+
 # -- a run folder ---------------------------------------------------------------------------------------
 def quadratic_cost_weights(scenario: Any, x_eq: Any) -> np.ndarray:
     """State weight Q of the quadratic approximation of the scenario's saturating cost at ``x_eq``.
@@ -762,6 +820,13 @@ class CheckReport:
         LQR gain (same convention ``du = K dx``); ``lqr_S`` the Riccati solution, ``lqr_poles`` the LQR
         closed-loop poles; ``Q``, ``R`` the weights used.
     roa : RegionOfAttraction or None
+    fixed_point : numpy.ndarray or None
+        (Dx,) rest state ``x*`` of the nonlinear closed loop near the target (:func:`closed_loop_fixed_point`);
+        None when the plant is a third-party FMU (no symbolic model) or Newton's method failed.
+    fixed_point_closed : ClosedLoop or None
+        The closed loop linearised at ``(x*, pi(x*))`` instead of ``(x_eq, u_eq)``.
+    linearisation : str
+        ``"casadi"`` (symbolic model) or the :class:`FmuJacobianInfo` method for a third-party FMU.
     """
 
     scenario: str
@@ -781,6 +846,9 @@ class CheckReport:
     Q: np.ndarray
     R: np.ndarray
     roa: RegionOfAttraction | None
+    fixed_point: np.ndarray | None = None
+    fixed_point_closed: ClosedLoop | None = None
+    linearisation: str = "casadi"
 
     @property
     def poles(self) -> np.ndarray:
@@ -818,6 +886,13 @@ class CheckReport:
             f"{np.array2string(self.lqr_gain, precision=4)}".replace("\n", " "),
             f"  LQR poles: {zs(self.lqr_poles)} (spectral radius {lqr_rho:.4f})",
         ]
+        lines.insert(3, f"  plant linearisation: {self.linearisation}")
+        if self.fixed_point is not None and self.fixed_point_closed is not None:
+            lines.append(
+                f"  closed-loop rest state x* = {vec(self.fixed_point)} (|x* - x_eq| = "
+                f"{float(np.max(np.abs(self.fixed_point - self.x_eq))):.3g}); spectral radius there "
+                f"{self.fixed_point_closed.spectral_radius:.4f}"
+            )
         if self.roa is None:
             lines.append("  region of attraction: not estimated")
         else:
@@ -833,7 +908,7 @@ class CheckReport:
         return "\n".join(lines)
 
 
-def check_run(run_dir: str | Path, settings: CheckSettings | None = None) -> CheckReport:
+def check_run(run_dir: str | Path, settings: CheckSettings | None = None, scenario: Any = None) -> CheckReport:
     """Linear and nonlinear checks of the policy of a learning run.
 
     Parameters
@@ -842,6 +917,11 @@ def check_run(run_dir: str | Path, settings: CheckSettings | None = None) -> Che
         A folder written by :func:`pilco_casadi.learner.learn`, holding ``summary.json`` (its
         ``scenario`` names a built-in scenario) and ``policy.casadi``.
     settings : CheckSettings, optional
+    scenario : Scenario or str, optional
+        The run's scenario, or a name or TOML path for :func:`~pilco_casadi.scenarios.get_scenario`; by
+        default the name in ``summary.json`` (enough for the built-in scenarios; a scenario from a TOML file
+        or built in Python must be passed). A scenario whose ``fmu`` is a file is linearised with
+        :func:`linearise_fmu`.
 
     Returns
     -------
@@ -867,20 +947,44 @@ def check_run(run_dir: str | Path, settings: CheckSettings | None = None) -> Che
     if not summary_path.is_file():
         raise FileNotFoundError(f"run_dir: no summary.json in {run}")
     summary = json.loads(summary_path.read_text())
-    scenario = get_scenario(str(summary["scenario"]))
+    from .scenarios import Scenario
+
+    if scenario is None:
+        scenario = get_scenario(str(summary["scenario"]))
+    elif not isinstance(scenario, Scenario):
+        scenario = get_scenario(str(scenario))
     policy_fn = load_policy(run / "policy.casadi")
     Dx, U = _policy_dims(policy_fn)
     if (Dx, U) != (scenario.Dx, scenario.U):
         raise ValueError(f"policy: expected ({scenario.Dx}, 1) -> ({scenario.U}, 1) for {scenario.name}, got ({Dx}, 1) -> ({U}, 1)")
     x_eq = np.asarray(scenario.cost_target[: scenario.Dx], dtype=float)
     u_eq = np.zeros(scenario.U)
-    model = _resolve_model(scenario)
-    f_eq = model.rhs(x_eq, u_eq)
+    from pilco_casadi.models import MODELS
+
+    symbolic = scenario.fmu in MODELS
+    if symbolic:
+        f_eq = _resolve_model(scenario).rhs(x_eq, u_eq)
+        sys_c, sys_d = linearise_plant(scenario, x_eq, u_eq, scenario.dt)
+        how = "casadi"
+    else:
+        sys_c, sys_d, info = linearise_fmu(scenario.fmu, scenario.state, scenario.action, x_eq, u_eq, scenario.dt,
+                                           parameters=scenario.parameters or None)
+        f_eq = info.f_eq
+        how = f"FMU, {info.method}" + (f" differences (error <= {info.error:.1e})" if info.method == "central" else " derivatives")
+    # rounding of f at the target: sin(pi) ~ 1e-16 times gains of order 10-100
     if float(np.max(np.abs(f_eq))) > 1e-9:
         raise ValueError(f"x_eq: the target state {x_eq} with u = 0 is not an equilibrium: f = {f_eq}")
-    sys_c, sys_d = linearise_plant(scenario, x_eq, u_eq, scenario.dt)
     K_pi = linearise_policy(policy_fn, x_eq)
     cl = closed_loop(sys_d, K_pi, x_eq, u_eq)
+    fixed, fixed_cl = None, None
+    if symbolic:
+        try:
+            fixed = closed_loop_fixed_point(scenario, policy_fn, x_eq)
+            u_fixed = np.asarray(policy_fn(fixed), dtype=float).reshape(-1)
+            fixed_cl = closed_loop(linearise_plant(scenario, fixed, u_fixed, scenario.dt)[1],
+                                   linearise_policy(policy_fn, fixed), fixed, u_fixed)
+        except RuntimeError:
+            fixed, fixed_cl = None, None
     Q = quadratic_cost_weights(scenario, x_eq) + settings.lqr_Q_floor * np.eye(scenario.Dx)
     R = settings.lqr_R * np.diag(1.0 / scenario.u_max**2)
     K_lqr, S, lqr_poles = lqr_reference(sys_d, Q, R)
@@ -894,5 +998,6 @@ def check_run(run_dir: str | Path, settings: CheckSettings | None = None) -> Che
     return CheckReport(
         scenario=scenario.name, state_names=list(scenario.state), action_names=list(scenario.action), x_eq=x_eq,
         u_eq=u_eq, f_eq=f_eq, policy_offset=offset, sys_c=sys_c, sys_d=sys_d, policy_gain=K_pi, closed=cl,
-        lqr_gain=K_lqr, lqr_S=S, lqr_poles=lqr_poles, Q=Q, R=R, roa=roa,
+        lqr_gain=K_lqr, lqr_S=S, lqr_poles=lqr_poles, Q=Q, R=R, roa=roa, fixed_point=fixed,
+        fixed_point_closed=fixed_cl, linearisation=how,
     )

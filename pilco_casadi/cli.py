@@ -114,7 +114,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from pilco_casadi.plotting import plot_poles
 
     try:
-        report = check_run(args.run_dir, CheckSettings(roa=not args.no_roa, seed=args.seed))
+        report = check_run(args.run_dir, CheckSettings(roa=not args.no_roa, seed=args.seed), scenario=args.scenario)
     except (ValueError, FileNotFoundError) as exc:
         print(f"pilco-casadi check: {exc}", file=sys.stderr)
         return 2
@@ -140,6 +140,7 @@ def _add_check(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", help="folder written by `pilco-casadi learn`")
     p.add_argument("--no-roa", action="store_true", help="skip the region-of-attraction simulations")
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbation directions (default 0)")
+    p.add_argument("--scenario", default=None, help="scenario name or .toml file (default: the name in summary.json)")
     p.set_defaults(func=_cmd_check)
 
 

@@ -292,6 +292,34 @@ def test_check_run_reports_stable_fixture_against_lqr(run_dir):
     assert "spectral radius" in text and "STABLE" in text and "LQR gain" in text and "not estimated" in text
 
 
+def test_closed_loop_fixed_point_rests_the_nonlinear_loop(policy, scenario):
+    # The policy applies u = 0.065 Nm at the upright, so the loop rests at x* with dtheta* = 0 and
+    # pi(x*) = m g l sin(theta*) / 2 (models/pendulum.py). On the FMU plant a start at x* stays there: the
+    # sampled loop is stable, so only integration errors (rtol 1e-10, ~1e-9 over 40 steps) move it.
+    x_star = an.closed_loop_fixed_point("pendulum", policy, UPRIGHT)
+    u_star = float(np.asarray(policy(x_star)).ravel()[0])
+    assert abs(x_star[1]) < 1e-9
+    assert u_star == pytest.approx(0.5 * 9.82 * math.sin(x_star[0]), abs=1e-9)
+    assert 1e-4 < abs(x_star[0] - math.pi) < 0.05  # near, but not at, the target
+    with open_plant(scenario) as plant:
+        tr = plant.rollout(lambda x: np.asarray(policy(x)).ravel(), x_star, scenario.steps)
+    assert np.max(np.abs(tr.states - x_star)) < 1e-7
+
+
+def test_check_run_of_a_third_party_fmu_scenario_uses_fmu_linearisation(run_dir, tmp_path):
+    # The same pendulum as a hand-written FMI 2.0 FMU: central differences (error < 1e-8, see above)
+    # change the closed-loop poles by at most |B K| 1e-8 / gap; they agree with the symbolic check to 1e-6.
+    fmu = _build_thirdparty_me(tmp_path / "fmu")
+    sc = get_scenario("pendulum").replace(name="thirdparty-pendulum", fmu=str(fmu))
+    report = an.check_run(run_dir, an.CheckSettings(roa=False), scenario=sc)
+    ref = an.check_run(run_dir, an.CheckSettings(roa=False))
+    assert report.linearisation.startswith("FMU, central") and ref.linearisation == "casadi"
+    np.testing.assert_allclose(np.asarray(report.sys_d.A), np.asarray(ref.sys_d.A), atol=1e-8)
+    np.testing.assert_allclose(np.sort_complex(report.poles), np.sort_complex(ref.poles), atol=1e-6)
+    assert report.stable and report.fixed_point is None
+    assert ref.fixed_point is not None and ref.fixed_point_closed.stable
+
+
 def test_check_run_needs_a_summary(tmp_path):
     with pytest.raises(FileNotFoundError, match="summary.json"):
         an.check_run(tmp_path)
