@@ -1,4 +1,4 @@
-"""SE-ARD Gaussian-process dynamics model: kernels, Cholesky factors, training, prediction.
+"""SE-ARD Gaussian-process dynamics model: kernels, Cholesky factors, training, prediction, sparse (FITC) variant.
 
 Hyperparameter layout (one row per output ``a``, ``D`` inputs)::
 
@@ -14,9 +14,9 @@ SciPy's L-BFGS-B on the log hyperparameters. The objective of output ``a`` is
                   + ((log alpha - log sigma) / log snr_max)^p                          (p even, e.g. 30)
 
 whose penalty terms are flat inside ``std(X_d) / ell_ratio_max < ell_d < std(X_d) * ell_ratio_max`` and
-``alpha / sigma < snr_max`` and rise steeply outside. Every evaluation does one Cholesky factorisation,
-one triangular solve for ``K^{-1} y`` and one inverse from the factor (LAPACK ``potri``) for the
-analytic gradient ``0.5 tr((K^{-1} - a a^T) dK/dtheta)``.
+``1 / snr_max < alpha / sigma < snr_max`` and rise steeply outside. Every evaluation does one Cholesky
+factorisation, one triangular solve for ``K^{-1} y`` and one inverse from the factor (LAPACK ``potri``)
+for the analytic gradient ``0.5 tr((K^{-1} - a a^T) dK/dtheta)``.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ import scipy.linalg.lapack
 import scipy.optimize
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix
+from ._validation import as_array, as_matrix
 
 __all__ = [
     "CholeskyError",
@@ -52,6 +52,9 @@ __all__ = [
     "hyperparameter_penalty",
     "train_gp",
     "GPModel",
+    "SparseGPSettings",
+    "farthest_point_subset",
+    "SparseGPModel",
 ]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -849,3 +852,285 @@ class GPModel:
                 v = v + float(np.exp(2.0 * theta[D + 1]))
             variances.append(v)
         return casadi.Function(name, [x], [casadi.vertcat(*means), casadi.vertcat(*variances)], ["x"], ["mean", "var"])
+
+
+# --------------------------------------------------------------------------------------------------
+# Sparse (FITC) variant
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SparseGPSettings:
+    """Settings of the sparse (FITC) GP, validated once on construction.
+
+    Attributes
+    ----------
+    n_inducing : int
+        Number M of inducing inputs, shared by all outputs (the ``n`` of the moment-matching graph).
+    n_hyper : int
+        Training points used to learn the hyperparameters with the full GP (evenly spaced over the
+        data, which keeps every trial of time-ordered experience represented).
+    inducing_ridge : float
+        ``K_mm`` is taken as ``K(Z, Z) + inducing_ridge * alpha^2 I`` throughout (prior, Nystrom term and
+        prediction alike, so the model stays consistent). Without it ``K_mm`` of close inducing inputs
+        can have a condition number near 1 / eps, and ``iK = K_mm^{-1} - Q^{-1}`` becomes a difference of
+        huge entries whose rounding swamps the variance in the moment-matching graph (measured: a
+        variance of -0.026 against 7e-5 with 15 inducing inputs); 1e-6 bounds the entries of
+        ``K_mm^{-1}`` by 1e6 / alpha^2.
+    gp : GPSettings
+        Settings of that hyperparameter training.
+    """
+
+    n_inducing: int = 200
+    n_hyper: int = 400
+    inducing_ridge: float = 1e-6
+    gp: GPSettings = field(default_factory=GPSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("n_inducing", "n_hyper"):
+            v = getattr(self, name)
+            if int(v) != v or v < 2:
+                raise ValueError(f"{name}: expected an integer >= 2, got {v!r}")
+            setattr(self, name, int(v))
+        if not np.isfinite(self.inducing_ridge) or self.inducing_ridge < 0.0:
+            raise ValueError(f"inducing_ridge: expected a finite number >= 0, got {self.inducing_ridge!r}")
+        if not isinstance(self.gp, GPSettings):
+            raise ValueError(f"gp: expected a GPSettings, got {type(self.gp).__name__}")
+
+
+def farthest_point_subset(X: ArrayLike, count: int, log_ell: ArrayLike | None = None) -> np.ndarray:
+    """Indices of ``count`` rows of ``X`` chosen greedily, each farthest from those already chosen.
+
+    Distances are measured after scaling the columns by ``exp(-log_ell)``; the first row chosen is the
+    one nearest the column means. Deterministic (ties go to the lowest index).
+
+    Parameters
+    ----------
+    X : (n, D) array
+    count : int, 1 <= count <= n
+    log_ell : (D,) array, optional, log length-scales (default zeros)
+
+    Returns
+    -------
+    idx : (count,) int array of distinct row indices
+    """
+    X = as_matrix("X", X)
+    n, D = X.shape
+    if int(count) != count or not 1 <= count <= n:
+        raise ValueError(f"count: expected an integer in [1, {n}], got {count!r}")
+    log_ell = np.zeros(D) if log_ell is None else as_array("log_ell", log_ell, (D,))
+    Z = (X - np.mean(X, axis=0)) * np.exp(-log_ell)
+    idx = np.empty(int(count), dtype=int)
+    idx[0] = int(np.argmin(np.sum(Z**2, axis=1)))
+    d2 = np.sum((Z - Z[idx[0]]) ** 2, axis=1)
+    for k in range(1, int(count)):
+        idx[k] = int(np.argmax(d2))
+        np.minimum(d2, np.sum((Z - Z[idx[k]]) ** 2, axis=1), out=d2)
+    return idx
+
+
+def _fitc_factors(
+    X: np.ndarray, Y: np.ndarray, Z: np.ndarray, log_hyp: np.ndarray, max_tries: int, ridge: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """FITC beta (M, E), iK (E, M, M), nlml (E,), and the factors ``Lm``, ``Lq`` per output.
+
+    With K_mm = K(Z, Z) + ridge alpha^2 I = Lm Lm^T, A = Lm^{-1} K_mn, Lambda = diag(K_nn - K_nm K_mm^{-1} K_mn) + sigma^2, B = I + A Lambda^{-1} A^T
+    = Lb Lb^T: Q = K_mm + K_mn Lambda^{-1} K_nm = Lm B Lm^T, beta = Q^{-1} K_mn Lambda^{-1} y and
+    iK = K_mm^{-1} - Q^{-1}. ``Lq = Lm Lb`` is the Cholesky factor of Q.
+    """
+    n, D = X.shape
+    M = Z.shape[0]
+    E = Y.shape[1]
+    beta = np.empty((M, E))
+    iK = np.empty((E, M, M))
+    nlml = np.empty(E)
+    Lms: list[np.ndarray] = []
+    Lqs: list[np.ndarray] = []
+    eye = np.eye(M)
+    for a in range(E):
+        theta = log_hyp[a]
+        alpha2 = float(np.exp(2.0 * theta[D]))
+        s2 = float(np.exp(2.0 * theta[D + 1]))
+        Kmm = se_kernel(Z, Z, theta[:D], theta[D])
+        Kmm = 0.5 * (Kmm + Kmm.T) + ridge * alpha2 * eye
+        Lm, _ = cholesky_jitter(Kmm, name=f"K_mm of the inducing inputs, output {a}", max_tries=max_tries)
+        Kmn = se_kernel(Z, X, theta[:D], theta[D])
+        A = scipy.linalg.solve_triangular(Lm, Kmn, lower=True, check_finite=False)  # (M, n)
+        lam = np.maximum(alpha2 - np.sum(A**2, axis=0), 0.0) + s2  # (n,)
+        As = A / np.sqrt(lam)
+        B = eye + As @ As.T
+        Lb, _ = cholesky_jitter(0.5 * (B + B.T), name=f"I + A Lambda^-1 A^T of output {a}", max_tries=max_tries)
+        y = Y[:, a]
+        r = scipy.linalg.solve_triangular(Lb, As @ (y / np.sqrt(lam)), lower=True, check_finite=False)
+        # beta = Lm^{-T} Lb^{-T} r
+        beta[:, a] = scipy.linalg.solve_triangular(
+            Lm, scipy.linalg.solve_triangular(Lb, r, lower=True, trans="T", check_finite=False),
+            lower=True, trans="T", check_finite=False,
+        )
+        Lq = Lm @ Lb
+        iKmm = _inverse_from_cholesky(Lm)
+        iQ = _inverse_from_cholesky(Lq)
+        Ki = iKmm - iQ
+        iK[a] = 0.5 * (Ki + Ki.T)
+        nlml[a] = (
+            0.5 * (float(y @ (y / lam)) - float(r @ r))
+            + float(np.sum(np.log(np.diag(Lb))))
+            + 0.5 * float(np.sum(np.log(lam)))
+            + 0.5 * n * _LOG_2PI
+        )
+        Lms.append(Lm)
+        Lqs.append(Lq)
+    return beta, iK, nlml, Lms, Lqs
+
+
+class SparseGPModel:
+    """Sparse SE-ARD GP (FITC) with inducing inputs shared by all outputs.
+
+    The hyperparameters are learned by :func:`train_gp` (the full GP, with its penalty) on
+    ``settings.n_hyper`` evenly spaced training points; the inducing inputs are
+    ``settings.n_inducing`` training inputs picked by :func:`farthest_point_subset` in the space scaled
+    by the length-scales (geometric mean over the outputs); the FITC posterior then uses all the data.
+    Its predictions have the form of the full GP's with the inducing inputs in place of the training
+    inputs, so :meth:`moment_inputs` feeds the same moment-matching graph with ``n = M``.
+
+    Parameters
+    ----------
+    settings : SparseGPSettings, optional
+
+    Attributes
+    ----------
+    X_ : (n, D) array, training inputs
+    Y_ : (n, E) array, training targets
+    inducing_ : (M, D) array, inducing inputs
+    log_hyp_ : (E, D + 2) array
+    beta_ : (M, E) array, ``Q_a^{-1} K_mn Lambda_a^{-1} Y[:, a]`` per column, with
+        ``Q_a = K_mm + K_mn Lambda_a^{-1} K_nm``, ``Lambda_a = diag(K_nn - K_nm K_mm^{-1} K_mn) + sigma_a^2 I``
+        and ``K_mm`` including the ridge of :class:`SparseGPSettings`
+    iK_ : (E, M, M) array, ``K_mm^{-1} - Q_a^{-1}``
+    nlml_ : (E,) array, FITC negative log marginal likelihood of all the data
+    result_ : TrainResult of the hyperparameter training, or None when they were given
+    """
+
+    def __init__(self, settings: SparseGPSettings | None = None) -> None:
+        self.settings = SparseGPSettings() if settings is None else settings
+        if not isinstance(self.settings, SparseGPSettings):
+            raise ValueError(f"settings: expected a SparseGPSettings, got {type(self.settings).__name__}")
+
+    def fit(self, X: ArrayLike, Y: ArrayLike, log_hyp0: ArrayLike | None = None) -> SparseGPModel:
+        """Learn hyperparameters on a subset, pick inducing inputs, and condition on all the data.
+
+        Parameters
+        ----------
+        X : (n, D) array, training inputs, n >= 2
+        Y : (n, E) array, training targets
+        log_hyp0 : (E, D + 2) array, optional, warm start of the hyperparameter training
+
+        Returns
+        -------
+        self
+        """
+        X, Y = _check_data(X, Y)
+        n = X.shape[0]
+        if n > self.settings.n_hyper:
+            sub = np.unique(np.round(np.linspace(0, n - 1, self.settings.n_hyper)).astype(int))
+        else:
+            sub = np.arange(n)
+        result = train_gp(X[sub], Y[sub], log_hyp0, self.settings.gp)
+        return self._set(X, Y, result.log_hyp, None, result)
+
+    def set_hyperparameters(
+        self, X: ArrayLike, Y: ArrayLike, log_hyp: ArrayLike, inducing: ArrayLike | None = None
+    ) -> SparseGPModel:
+        """Condition on data with given hyperparameters (and optionally given inducing inputs).
+
+        Parameters
+        ----------
+        X : (n, D) array, inputs
+        Y : (n, E) array, targets
+        log_hyp : (E, D + 2) array
+        inducing : (M, D) array, optional; by default picked as in :meth:`fit`
+
+        Returns
+        -------
+        self
+        """
+        X, Y = _check_data(X, Y)
+        D = X.shape[1]
+        log_hyp = as_matrix("log_hyp", log_hyp, Y.shape[1], D + 2).copy()
+        Z = None if inducing is None else as_matrix("inducing", inducing, None, D)
+        return self._set(X, Y, log_hyp, Z, None)
+
+    def _set(
+        self, X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray, Z: np.ndarray | None, result: TrainResult | None
+    ) -> SparseGPModel:
+        D = X.shape[1]
+        if Z is None:
+            M = min(self.settings.n_inducing, X.shape[0])
+            Z = X[farthest_point_subset(X, M, np.mean(log_hyp[:, :D], axis=0))]
+        with _blas_threads(self.settings.gp.blas_threads):
+            beta, iK, nlml, Lms, Lqs = _fitc_factors(
+                X, Y, Z, log_hyp, self.settings.gp.max_jitter_tries, self.settings.inducing_ridge
+            )
+        self.X_ = X.copy()
+        self.Y_ = Y.copy()
+        self.inducing_ = Z.copy()
+        self.log_hyp_ = log_hyp
+        self.beta_ = beta
+        self.iK_ = iK
+        self.nlml_ = nlml
+        self._chol_mm = Lms
+        self._chol_q = Lqs
+        self.result_ = result
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "log_hyp_"):
+            raise RuntimeError("SparseGPModel: call fit(X, Y) before predicting")
+
+    def predict(self, Xs: ArrayLike, *, include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """FITC predictive mean and variance at deterministic test inputs.
+
+        Parameters
+        ----------
+        Xs : (m, D) array, test inputs
+        include_noise : bool, add ``sigma_a^2`` to the latent variance
+
+        Returns
+        -------
+        mean : (m, E) array, ``k_*m beta_a``
+        var : (m, E) array, latent variance ``alpha_a^2 - k_*m (K_mm^{-1} - Q_a^{-1}) k_m*`` (clipped at
+            0), plus ``sigma_a^2`` when ``include_noise``
+        """
+        self._check_fitted()
+        D = self.X_.shape[1]
+        E = self.Y_.shape[1]
+        Xs = as_matrix("Xs", Xs, None, D)
+        mean = np.empty((Xs.shape[0], E))
+        var = np.empty((Xs.shape[0], E))
+        with _blas_threads(self.settings.gp.blas_threads):
+            for a in range(E):
+                theta = self.log_hyp_[a]
+                Ks = se_kernel(self.inducing_, Xs, theta[:D], theta[D])  # (M, m)
+                mean[:, a] = Ks.T @ self.beta_[:, a]
+                Vm = scipy.linalg.solve_triangular(self._chol_mm[a], Ks, lower=True, check_finite=False)
+                Vq = scipy.linalg.solve_triangular(self._chol_q[a], Ks, lower=True, check_finite=False)
+                v = np.exp(2.0 * theta[D]) - np.sum(Vm**2, axis=0) + np.sum(Vq**2, axis=0)
+                np.maximum(v, 0.0, out=v)
+                if include_noise:
+                    v += np.exp(2.0 * theta[D + 1])
+                var[:, a] = v
+        return mean, var
+
+    def moment_inputs(self) -> dict[str, np.ndarray]:
+        """Data inputs of ``moments.gp_moments_function(M, D, E)``, M the number of inducing inputs.
+
+        Returns
+        -------
+        dict with ``"X"`` : (M, D) inducing inputs; ``"beta"`` : (M, E); ``"log_hyp"`` : (E, D + 2);
+        ``"iK"`` : (M, M * E), columns ``a * M:(a + 1) * M`` hold ``K_mm^{-1} - Q_a^{-1}``.
+        """
+        self._check_fitted()
+        M = self.inducing_.shape[0]
+        E = self.Y_.shape[1]
+        iK_side = np.ascontiguousarray(self.iK_.transpose(1, 0, 2).reshape(M, E * M))
+        return {"X": self.inducing_.copy(), "beta": self.beta_.copy(), "log_hyp": self.log_hyp_.copy(), "iK": iK_side}
