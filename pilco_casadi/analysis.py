@@ -14,6 +14,8 @@ closed loop recover from? This module answers them; every linear system it retur
   FMU offers them, else from central differences of the FMU's state derivatives (with an error estimate).
 - :func:`lqr_reference`, :func:`linearise_policy`, :func:`closed_loop`: the LQR design, the policy's gain
   ``K_pi = dpi/dx`` at the equilibrium and the closed loop ``dx_{k+1} = (A_d + B_d K_pi) dx_k``.
+- :func:`closed_loop_fixed_point`: where the nonlinear closed loop comes to rest (a learned policy need not
+  output exactly ``u_eq`` at the target).
 - :func:`region_of_attraction`: the largest perturbation the nonlinear closed loop (FMU plant under the
   policy) recovers from, by bisection over random directions.
 - :func:`check_run`: all of this for a run folder written by :func:`pilco_casadi.learner.learn`.

@@ -332,3 +332,12 @@ def test_check_command_prints_report_and_saves_pole_plot(run_dir, capsys):
     assert "closed-loop poles" in out and "LQR poles" in out
     png = run_dir / "poles.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_every_public_function_documents_parameters_and_returns():
+    for name in an.__all__:
+        obj = getattr(an, name)
+        doc = obj.__doc__ or ""
+        assert doc.strip(), name
+        if callable(obj) and not isinstance(obj, type):
+            assert "Parameters\n    ----------" in doc and "Returns\n    -------" in doc, name

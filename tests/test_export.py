@@ -102,6 +102,21 @@ def test_compiled_c_library_called_through_ctypes_equals_the_function(policy, st
     np.testing.assert_allclose(np.array(out), _values(policy, states), rtol=0, atol=1e-12)
 
 
+def test_mx_policy_with_two_actions_exports_to_c_and_fmu(tmp_path):
+    # An MX Function with a name other than the C symbol, three states and two actions (the double-pendulum
+    # shape of the output): C library and FMU both equal the Function to 1e-12.
+    rng = np.random.default_rng(7)
+    A, c = rng.standard_normal((2, 3)), rng.standard_normal(2)
+    x = ca.MX.sym("x", 3)
+    fn = ca.Function("learned", [x], [2.0 * ca.tanh(ca.mtimes(ca.DM(A), ca.sin(x)) + ca.DM(c))], ["x"], ["u"])
+    X = rng.uniform(-4.0, 4.0, (50, 3))
+    lib = ex.compile_c(ex.export_c(fn, tmp_path, "two_action_policy"))
+    np.testing.assert_allclose(_values(ca.external("two_action_policy", str(lib)), X), _values(fn, X), rtol=0, atol=1e-12)
+    path = ex.export_fmu(fn, tmp_path / "two.fmu", ["a", "b", "c"], ["u1", "u2"], model_name="two_action_policy")
+    with ex.PolicyFMU(path, ["a", "b", "c"], ["u1", "u2"]) as fmu:
+        np.testing.assert_allclose(_values(fmu, X), _values(fn, X), rtol=0, atol=1e-12)
+
+
 def test_export_c_rejects_bad_names(policy, tmp_path):
     with pytest.raises(ValueError, match="name: expected a C identifier"):
         ex.export_c(policy, tmp_path, "my-policy")
@@ -160,3 +175,12 @@ def test_export_command_writes_c_library_and_fmu(tmp_path, scenario, capsys):
         assert (tmp_path / name).is_file(), name
     assert "policy FMU" in capsys.readouterr().out
     assert main(["export", str(tmp_path / "missing")]) == 2
+
+
+def test_every_public_function_documents_parameters_and_returns():
+    for name in ex.__all__:
+        obj = getattr(ex, name)
+        doc = obj.__doc__ or ""
+        assert doc.strip(), name
+        if callable(obj) and not isinstance(obj, type):
+            assert "Parameters\n    ----------" in doc and "Returns\n    -------" in doc, name
