@@ -9,7 +9,8 @@ written alongside, because the shared machine makes wall times vary.
 
 Usage::
 
-    python3 benchmarks/gp_training.py [--sizes 200 400 1000] [--repeats 1] [--output benchmarks/results/gp_training.json]
+    python3 benchmarks/gp_training.py [--sizes 200 400 1000] [--repeats 1]
+        [--output benchmarks/results/gp_training.json]
 """
 
 from __future__ import annotations

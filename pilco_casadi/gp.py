@@ -934,8 +934,9 @@ def _fitc_factors(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """FITC beta (M, E), iK (E, M, M), nlml (E,), and the factors ``Lm``, ``Lq`` per output.
 
-    With K_mm = K(Z, Z) + ridge alpha^2 I = Lm Lm^T, A = Lm^{-1} K_mn, Lambda = diag(K_nn - K_nm K_mm^{-1} K_mn) + sigma^2, B = I + A Lambda^{-1} A^T
-    = Lb Lb^T: Q = K_mm + K_mn Lambda^{-1} K_nm = Lm B Lm^T, beta = Q^{-1} K_mn Lambda^{-1} y and
+    With K_mm = K(Z, Z) + ridge alpha^2 I = Lm Lm^T, A = Lm^{-1} K_mn,
+    Lambda = diag(K_nn - K_nm K_mm^{-1} K_mn) + sigma^2 and B = I + A Lambda^{-1} A^T = Lb Lb^T:
+    Q = K_mm + K_mn Lambda^{-1} K_nm = Lm B Lm^T, beta = Q^{-1} K_mn Lambda^{-1} y and
     iK = K_mm^{-1} - Q^{-1}. ``Lq = Lm Lb`` is the Cholesky factor of Q.
     """
     n, D = X.shape

@@ -177,9 +177,10 @@ def test_penalty_keeps_length_scale_of_irrelevant_input_in_range(smooth_data):
     res = train_gp(X4, Y, settings=settings)
     log_std = np.log(np.std(X4, axis=0, ddof=1))
     u = (res.log_hyp[0, :4] - log_std) / np.log(settings.ell_ratio_max)
-    # the irrelevant input drives ell to the wall at ell_ratio_max * std; at a stationary point the nlml
-    # gradient there, g, balances p u^(p-1) / log(ell_ratio_max), so u = (|g| log(100) / p)^(1/29): with
-    # |g| < 1 at the wall this is u < 1.0 + log(0.154) / 29 ... 1 + 1/29 ~ 1.04. Measured u = 1.005.
+    # the evidence pushes the irrelevant length-scale outwards (nlml gradient g < 0, measured -8.8) until
+    # the penalty gradient p u^(p-1) / log(ell_ratio_max) balances it: u = (|g| log(100) / p)^(1/(p-1)),
+    # checked below. u < 1.04 (ell within 100^1.04 = 120 standard deviations) holds while |g| < 20 nats
+    # per unit of log ell; the power 29 makes u insensitive to g. Measured u = 1.010.
     assert res.converged[0]
     _, g = negative_log_marginal_likelihood(X4, Y, res.log_hyp)
     p = settings.penalty_power
@@ -232,7 +233,7 @@ def test_training_keeps_best_hyperparameters_when_objective_turns_non_finite(smo
     assert not res.converged[0]
 
 
-def test_training_on_n1000_d6_e4_finishes():
+def test_training_on_n1000_d6_e4_finishes(record_property):
     rng = np.random.default_rng(20)
     n, D, E = 1000, 6, 4
     X = rng.normal(size=(n, D))
@@ -241,6 +242,7 @@ def test_training_on_n1000_d6_e4_finishes():
     model = GPModel().fit(X, Y)
     elapsed = time.perf_counter() - t0
     print(f"GP training n={n} D={D} E={E}: {elapsed:.2f} s, iterations {model.result_.iterations.tolist()}")
+    record_property("gp_training_n1000_seconds", round(elapsed, 2))
     assert model.log_hyp_.shape == (E, D + 2) and np.all(np.isfinite(model.log_hyp_))
     assert model.result_.converged.all()
     assert model.iK_.shape == (E, n, n) and model.beta_.shape == (n, E)
@@ -568,10 +570,8 @@ def test_sparse_moment_inputs_feed_gp_moments_function_at_zero_input_variance():
     mean, var = sparse.predict(x[None, :])
     # M_a = sum_i beta_ai k_ai is a sum with cancellation (FITC beta entries are large): its rounding is a
     # few hundred ulps of sum_i |beta_ai k_ai|, the tolerance used here
-    scale = np.array(
-        [np.sum(np.abs(mi["beta"][:, a] * se_kernel(mi["X"], x[None, :], mi["log_hyp"][a, :D], mi["log_hyp"][a, D])[:, 0]))
-         for a in range(E)]
-    )
+    kx = [se_kernel(mi["X"], x[None, :], mi["log_hyp"][a, :D], mi["log_hyp"][a, D])[:, 0] for a in range(E)]
+    scale = np.array([np.sum(np.abs(mi["beta"][:, a] * kx[a])) for a in range(E)])
     eps = np.finfo(float).eps
     np.testing.assert_array_less(np.abs(np.asarray(out["M"]).ravel() - mean[0]), 1e3 * eps * scale)
     # the variance term k^T iK k is formed from iK = K_mm^{-1} - Q^{-1}, whose entries reach 1e6 / alpha^2
@@ -579,8 +579,8 @@ def test_sparse_moment_inputs_feed_gp_moments_function_at_zero_input_variance():
     # that of beta^T Q beta - M^2, a few hundred ulps of scale^2
     bound = np.empty(E)
     for a in range(E):
-        k = se_kernel(mi["X"], x[None, :], mi["log_hyp"][a, :D], mi["log_hyp"][a, D])[:, 0]
-        bound[a] = 1e3 * eps * (np.abs(k) @ np.abs(mi["iK"][:, a * M : (a + 1) * M]) @ np.abs(k) + scale[a] ** 2)
+        k = np.abs(kx[a])
+        bound[a] = 1e3 * eps * (k @ np.abs(mi["iK"][:, a * M : (a + 1) * M]) @ k + scale[a] ** 2)
     S = np.asarray(out["S"])
     np.testing.assert_array_less(np.abs(np.diag(S) - var[0]), bound)
     assert np.diag(S).min() > 0.0 and np.abs(S[0, 1]) < 1e3 * eps * scale[0] * scale[1]
