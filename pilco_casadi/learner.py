@@ -1,8 +1,17 @@
 """Algorithm 1 of the paper: random trials, then GP learning, policy search and a trial on the plant, repeated.
 
 :func:`learn` runs a :class:`~pilco_casadi.scenarios.Scenario` end to end on its FMU plant and writes, after
-every trial, the trajectory (``trial_XX.npz``), the summary (``summary.json``) and the current policy
-(``policy.casadi``) into the output folder, so nothing is lost when a run stops early.
+every trial, the trajectory (``trial_XX.npz``), the summary (``summary.json``), the current policy
+(``policy.casadi``) and a checkpoint (``checkpoint.json`` + ``checkpoint_XX.npz``, see
+:mod:`pilco_casadi.checkpoint`) into the output folder, every file atomically (temporary file, then
+``os.replace``), so nothing is lost when a run stops early. ``learn(..., resume=True)`` continues a run from
+its last complete trial and gives the same result as an uninterrupted run.
+
+Determinism: every random draw (initial policy, start states, random actions, measurement noise) comes from
+one ``numpy.random.Generator`` seeded with ``LearnSettings.seed``, in a fixed order, and GP training and
+policy search are deterministic. The same seed and settings therefore give bit-identical trajectories and
+policies on the same machine, provided no wall-time cap (``PolicySearchSettings.max_time_s``) cuts a
+search short, since where a time cap stops depends on the machine's load.
 """
 
 from __future__ import annotations
@@ -11,35 +20,45 @@ import json
 import os
 import sys
 import time
+import warnings
 from collections.abc import Callable
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import casadi as ca
 import numpy as np
 
+from . import checkpoint as _checkpoint
 from . import moments as _moments
 from . import policy as _policy
 from . import rollout as _rollout
-from .gp import GPModel, GPSettings
+from .gp import CholeskyError, GPModel, GPSettings
 from .optimize import PolicySearchSettings, minimise
 from .scenarios import Scenario, immediate_cost
 
 __all__ = ["LearnSettings", "TrialRecord", "LearningResult", "learn", "training_data", "is_solved", "open_plant"]
 
 
+_PLANT_FAILURE_MODES = ("continue", "stop")
+
+
 @dataclass
 class LearnSettings:
-    """Settings of a learning run beyond the scenario's own.
+    """Settings of a learning run beyond the scenario's own, validated on construction and by :func:`learn`.
 
     Attributes
     ----------
-    seed : seed of the run's numpy Generator (start states, random actions, measurement noise, policy init)
+    seed : seed of the run's numpy Generator (start states, random actions, measurement noise, policy init);
+        a non-negative integer
     trials : number of learned trials; None takes the scenario's
     search : policy-search settings
     gp : GP training settings
-    stop_when_solved : stop after the first solved trial
+    stop_when_solved : stop after the first solved learned trial
+    on_plant_failure : what to do when the FMU fails during a trial: ``"continue"`` (the trial is recorded as
+        failed with the message and the data up to the failure, and learning goes on) or ``"stop"`` (the
+        same record, then the run ends cleanly with ``LearningResult.stop_reason`` saying why)
     """
 
     seed: int = 0
@@ -47,6 +66,77 @@ class LearnSettings:
     search: PolicySearchSettings = field(default_factory=lambda: PolicySearchSettings(max_iter=150))
     gp: GPSettings = field(default_factory=GPSettings)
     stop_when_solved: bool = False
+    on_plant_failure: str = "continue"
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Check every field (the dataclass is mutable, so :func:`learn` checks again).
+
+        Raises
+        ------
+        ValueError
+            Naming the field, what was expected and what was given.
+        """
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        if self.trials is not None and (
+            isinstance(self.trials, bool) or not isinstance(self.trials, (int, np.integer)) or self.trials < 0
+        ):
+            raise ValueError(f"trials: expected None or a non-negative integer, got {self.trials!r}")
+        if not isinstance(self.search, PolicySearchSettings):
+            raise ValueError(f"search: expected a PolicySearchSettings, got {type(self.search).__name__}")
+        self.search.__post_init__()
+        if not isinstance(self.gp, GPSettings):
+            raise ValueError(f"gp: expected a GPSettings, got {type(self.gp).__name__}")
+        self.gp.__post_init__()
+        if not isinstance(self.stop_when_solved, (bool, np.bool_)):
+            raise ValueError(f"stop_when_solved: expected True or False, got {self.stop_when_solved!r}")
+        if self.on_plant_failure not in _PLANT_FAILURE_MODES:
+            raise ValueError(f"on_plant_failure: expected one of {_PLANT_FAILURE_MODES}, got {self.on_plant_failure!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable nested dictionary (the layout stored in checkpoints).
+
+        Returns
+        -------
+        dict
+        """
+        return json.loads(json.dumps(asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LearnSettings:
+        """Settings from :meth:`to_dict`'s layout (validated).
+
+        Parameters
+        ----------
+        data : dict
+
+        Returns
+        -------
+        LearnSettings
+
+        Raises
+        ------
+        ValueError
+            On unknown keys or invalid values.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"settings: expected a dict, got {type(data).__name__}")
+        d = dict(data)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"settings: unknown keys {sorted(unknown)}; known keys are {sorted(known)}")
+        try:
+            if isinstance(d.get("search"), dict):
+                d["search"] = PolicySearchSettings(**d["search"])
+            if isinstance(d.get("gp"), dict):
+                d["gp"] = GPSettings(**d["gp"])
+        except TypeError as exc:
+            raise ValueError(f"settings: {exc}") from exc
+        return cls(**d)
 
 
 @dataclass
@@ -86,7 +176,10 @@ class LearningResult:
     structure : the policy/GP structure of the final policy
     policy : casadi.Function ``x`` (Dx,) -> ``u`` (U,), the bounded (squashed) final policy
     out_dir : where the files were written (None if nowhere)
-    wall_s : wall time of the run
+    wall_s : wall time of the run (of this call, when it resumed a run)
+    stop_reason : None when every planned trial ran; otherwise why the run stopped early (solved with
+        ``stop_when_solved``, a plant failure with ``on_plant_failure = "stop"``, no training data)
+    resumed_from : number of trials read from the checkpoint when the run was resumed, else None
     """
 
     scenario: Scenario
@@ -96,6 +189,8 @@ class LearningResult:
     policy: ca.Function
     out_dir: Path | None
     wall_s: float
+    stop_reason: str | None = None
+    resumed_from: int | None = None
 
     @property
     def solved(self) -> bool:
@@ -190,9 +285,20 @@ class _Log:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=2))
     os.replace(tmp, path)
+
+
+def _atomic(path: Path, write: Callable[[Path], Any]) -> None:
+    """Write ``path`` through ``write(tmp)`` on a temporary file of the same suffix, then rename it."""
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
 
 
 def learn(
@@ -200,43 +306,102 @@ def learn(
     settings: LearnSettings | None = None,
     out_dir: str | Path | None = None,
     *,
-    log=sys.stdout,
+    log: TextIO | None = sys.stdout,
     plots: bool = True,
+    resume: bool = False,
 ) -> LearningResult:
-    """Run Algorithm 1 on the scenario's plant.
+    """Run Algorithm 1 on the scenario's plant, or continue a run from its checkpoint.
 
     Parameters
     ----------
     scenario : the learning problem
-    settings : run settings (seed, number of trials, optimiser, GP training)
-    out_dir : folder for trajectories, summary, policy and plots (created; None writes nothing)
+    settings : run settings (seed, number of trials, optimiser, GP training, failure handling)
+    out_dir : folder for trajectories, summary, policy, checkpoint and plots (created; None writes nothing).
+        A new run (``resume=False``) into a folder holding a checkpoint replaces that checkpoint.
     log : text stream for progress lines (None for silence)
     plots : write the learning-curve and final-trial plots into ``out_dir``
+    resume : continue the run whose checkpoint is in ``out_dir`` from its last complete trial; the
+        scenario and settings must equal the checkpoint's. Without a checkpoint the run starts afresh.
 
     Returns
     -------
     LearningResult
+        With ``resume=True``, the same trials, trajectories and policy as an uninterrupted run with the
+        same seed (bit-identical on the same machine; see the module docstring for the time-cap caveat).
+
+    Raises
+    ------
+    ValueError
+        On invalid arguments or settings, ``resume`` without ``out_dir``, or a checkpoint written for
+        another scenario or other settings (listing the differences).
+    pilco_casadi.gp.CholeskyError
+        When GP training fails even after jitter escalation, naming the matrix and its condition number
+        (the checkpoint of the trials before is kept, so the experience is not lost).
     """
-    settings = settings or LearnSettings()
-    say = _Log(log)
-    rng = np.random.default_rng(settings.seed)
-    n_learned = scenario.trials if settings.trials is None else int(settings.trials)
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    settings = LearnSettings() if settings is None else settings
+    if not isinstance(settings, LearnSettings):
+        raise ValueError(f"settings: expected a LearnSettings, got {type(settings).__name__}")
+    settings.validate()
+    if not isinstance(resume, bool):
+        raise ValueError(f"resume: expected True or False, got {resume!r}")
     out = Path(out_dir) if out_dir is not None else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    if resume and out is None:
+        raise ValueError("resume: expected out_dir, the run folder holding checkpoint.json, got None")
+    say = _Log(log)
+    n_learned = scenario.trials if settings.trials is None else int(settings.trials)
+    n_total = scenario.random_trials + n_learned
     t_run = time.perf_counter()
     T = scenario.steps
     records: list[TrialRecord] = []
     trajectories: list[Any] = []
     experience = 0.0
-    theta = _initial_policy(scenario, rng)
-    log_hyp = None
+    log_hyp: np.ndarray | None = None
+    stop_reason: str | None = None
+    resumed_from: int | None = None
+    if resume and _checkpoint.has_checkpoint(out):
+        ck = _checkpoint.read_checkpoint(out)
+        _checkpoint.check_compatible(ck, scenario.to_dict(), settings.to_dict())
+        records = [TrialRecord(**r) for r in ck.records]
+        trajectories = list(ck.trajectories)
+        theta, log_hyp = ck.theta, ck.log_hyp
+        rng = _checkpoint.generator_from_state(ck.rng_state)
+        experience, stop_reason = ck.experience_s, ck.stop_reason
+        resumed_from = ck.complete_trials
+        say(f"[{scenario.name}] resuming {out} after {ck.complete_trials} complete trial(s) of {n_total}"
+            + (f"; the run had stopped: {stop_reason}" if stop_reason else ""))
+    else:
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            if resume:
+                say(f"[{scenario.name}] no checkpoint in {out}: starting the run afresh")
+            elif _checkpoint.has_checkpoint(out):
+                say(f"[{scenario.name}] replacing the checkpoint of an earlier run in {out}")
+                _checkpoint.remove_checkpoint(out)
+        rng = np.random.default_rng(settings.seed)
+        theta = _initial_policy(scenario, rng)
     say(f"[{scenario.name}] {scenario.random_trials} random trial(s), then {n_learned} learned; "
         f"dt = {scenario.dt} s, T = {T} steps, {scenario.centres} RBF centres, seed {settings.seed}")
 
+    def save_checkpoint() -> None:
+        if out is None:
+            return
+        _checkpoint.write_checkpoint(out, _checkpoint.Checkpoint(
+            scenario=scenario.to_dict(), settings=settings.to_dict(), records=[asdict(r) for r in records],
+            trajectories=trajectories, theta=theta, log_hyp=log_hyp,
+            rng_state=_checkpoint.generator_state(rng), experience_s=experience, stop_reason=stop_reason,
+        ))
+
+    def write_summary() -> None:
+        if out is not None:
+            _write_json(out / "summary.json", _summary(scenario, settings, records, time.perf_counter() - t_run,
+                                                       stop_reason, resumed_from))
+
+    policy_fn = None
     with open_plant(scenario) as plant:
 
-        def run_trial(policy, kind: str) -> tuple[Any, float]:
+        def run_trial(policy) -> tuple[Any, float]:
             t0 = time.perf_counter()
             x0 = rng.multivariate_normal(scenario.mu0, scenario.S0)
             tr = plant.rollout(policy, x0, T, noise_std=scenario.noise_std, rng=rng)
@@ -254,76 +419,112 @@ def learn(
             records.append(rec)
             trajectories.append(tr)
             if out is not None:
-                tr.save(out / f"trial_{rec.index:02d}.npz")
+                _atomic(out / f"trial_{rec.index:02d}.npz", tr.save)
             status = "SOLVED" if rec.solved else "not solved"
             pred = "" if rec.predicted_cost is None else f"predicted {rec.predicted_cost:7.3f}, "
             say(f"  trial {rec.index:2d} ({kind}): {pred}actual cost {rec.actual_cost:7.3f}, "
                 f"experience {rec.experience_s:6.1f} s, {status}" + (f", FAILED: {rec.failed}" if rec.failed else ""))
             return rec
 
-        for _ in range(scenario.random_trials):
-            policy = _random_policy(scenario, rng)
-            tr, wall = run_trial(policy, "random")
-            record(tr, "random", wall, predicted_cost=None)
-        policy_fn = None
-        structure = None
-        for i in range(n_learned):
-            b = _rollout.exploration_weight(i, n_learned, scenario.b0) if scenario.b0 else 0.0
-            X, Y = training_data(scenario, trajectories)
-            t0 = time.perf_counter()
-            gp = GPModel(settings.gp).fit(X, Y, log_hyp0=log_hyp)
-            log_hyp = gp.log_hyp_
-            gp_wall = time.perf_counter() - t0
-            say(f"  GP: n = {X.shape[0]}, trained in {gp_wall:.1f} s")
-            structure = _structure(scenario, X.shape[0])
-            data = gp.moment_inputs()
-            # converted to DM once: NumPy -> DM conversion of iK (n x nE) costs more than an evaluation at large n
-            fixed = {k: ca.DM(v) for k, v in dict(mu0=scenario.mu0, S0=scenario.S0, u_max=scenario.u_max,
-                                                  target=scenario.cost_target, W=scenario.cost_W, **data).items()}
-            value = _rollout.value_function(structure)
+        while stop_reason is None and len(records) < n_total:
+            k = len(records)
+            if k < scenario.random_trials:
+                tr, wall = run_trial(_random_policy(scenario, rng))
+                rec = record(tr, "random", wall, predicted_cost=None)
+            else:
+                i = k - scenario.random_trials
+                if sum(t.n_steps for t in trajectories) < 2:
+                    stop_reason = (f"trial {k}: fewer than 2 recorded transitions to train the GP on "
+                                   f"(every trial so far failed early)")
+                    say(f"  stopping: {stop_reason}")
+                    break
+                b = _rollout.exploration_weight(i, n_learned, scenario.b0) if scenario.b0 else 0.0
+                X, Y = training_data(scenario, trajectories)
+                t0 = time.perf_counter()
+                gp = _train_gp(X, Y, log_hyp, settings.gp, k, say)
+                log_hyp = gp.log_hyp_
+                gp_wall = time.perf_counter() - t0
+                say(f"  GP: n = {X.shape[0]}, trained in {gp_wall:.1f} s")
+                structure = _structure(scenario, X.shape[0])
+                data = gp.moment_inputs()
+                # converted to DM once: NumPy -> DM conversion of iK (n x nE) costs more than an evaluation at large n
+                fixed = {k_: ca.DM(v) for k_, v in dict(mu0=scenario.mu0, S0=scenario.S0, u_max=scenario.u_max,
+                                                        target=scenario.cost_target, W=scenario.cost_W,
+                                                        **data).items()}
+                value = _rollout.value_function(structure)
 
-            def fun(th: np.ndarray, b=b) -> tuple[float, np.ndarray]:
-                r = value(theta=th, b=b, **fixed)
-                return float(r["J"]), np.asarray(r["dJ"]).ravel()
+                def fun(th: np.ndarray, b=b) -> tuple[float, np.ndarray]:
+                    r = value(theta=th, b=b, **fixed)
+                    return float(r["J"]), np.asarray(r["dJ"]).ravel()
 
-            def progress(k: int, v: float, best: float) -> None:
-                if k % 10 == 0:
-                    say(f"    policy search: {k:4d} evaluations, J = {v:9.4f}, best {best:9.4f}")
+                def progress(n_eval: int, v: float, best: float) -> None:
+                    if n_eval % 10 == 0:
+                        say(f"    policy search: {n_eval:4d} evaluations, J = {v:9.4f}, best {best:9.4f}")
 
-            res = minimise(fun, theta, settings.search, callback=progress)
-            theta = res.theta
-            say(f"  policy search: J {res.initial_value:.3f} -> {res.value:.3f} in {res.n_iter} iterations "
-                f"({res.n_eval} evaluations, {res.wall_s:.1f} s): {res.message}")
-            pred = _rollout.horizon_function(structure)(
-                **{k: v for k, v in fixed.items()}, b=0, **dict(zip(
-                    ("centres", "targets", "log_ell"), _policy.unpack_rbf(ca.DM(theta), _policy_shape(structure)))))
-            policy_fn = _rollout.controller_function(structure, theta, scenario.u_max)
-            tr, wall = run_trial(_as_callable(policy_fn), "learned")
-            rec = record(
-                tr, "learned", wall, predicted_cost=float(np.sum(np.asarray(pred["cost_mean"]).ravel()[1:])),
-                exploration_b=b, gp_wall_s=gp_wall, search_wall_s=res.wall_s, search_iterations=res.n_iter,
-                search_message=res.message,
-            )
-            if out is not None:
-                policy_fn.save(str(out / "policy.casadi"))
-                np.savez(out / f"prediction_{rec.index:02d}.npz", M=np.asarray(pred["M"]).T,
-                         S=np.asarray(pred["S"]), cost_mean=np.asarray(pred["cost_mean"]).ravel(),
-                         cost_var=np.asarray(pred["cost_var"]).ravel(), theta=theta, log_hyp=log_hyp)
-                _write_json(out / "summary.json", _summary(scenario, settings, records, time.perf_counter() - t_run))
-            if settings.stop_when_solved and rec.solved:
-                break
+                try:
+                    res = minimise(fun, theta, settings.search, callback=progress)
+                except ValueError as exc:  # not finite at the current policy: keep it, gather more data
+                    search = dict(search_wall_s=0.0, search_iterations=0,
+                                  search_message=f"skipped, the current policy is kept: {exc}")
+                    say(f"  policy search skipped, the current policy is kept: {exc}")
+                else:
+                    theta = res.theta
+                    search = dict(search_wall_s=res.wall_s, search_iterations=res.n_iter, search_message=res.message)
+                    say(f"  policy search: J {res.initial_value:.3f} -> {res.value:.3f} in {res.n_iter} iterations "
+                        f"({res.n_eval} evaluations, {res.wall_s:.1f} s): {res.message}")
+                pred = _rollout.horizon_function(structure)(
+                    **fixed, b=0, **dict(zip(
+                        ("centres", "targets", "log_ell"), _policy.unpack_rbf(ca.DM(theta), _policy_shape(structure)))))
+                policy_fn = _rollout.controller_function(structure, theta, scenario.u_max)
+                tr, wall = run_trial(_as_callable(policy_fn))
+                predicted = _finite_or_none(float(np.sum(np.asarray(pred["cost_mean"]).ravel()[1:])))
+                rec = record(tr, "learned", wall, predicted_cost=predicted, exploration_b=b, gp_wall_s=gp_wall,
+                             **search)
+                if out is not None:
+                    _atomic(out / "policy.casadi", lambda path: policy_fn.save(str(path)))
+                    _atomic(out / f"prediction_{rec.index:02d}.npz", lambda path: np.savez(
+                        path, M=np.asarray(pred["M"]).T, S=np.asarray(pred["S"]),
+                        cost_mean=np.asarray(pred["cost_mean"]).ravel(), cost_var=np.asarray(pred["cost_var"]).ravel(),
+                        theta=theta, log_hyp=log_hyp))
+                if settings.stop_when_solved and rec.solved:
+                    stop_reason = f"trial {rec.index} solved the task (stop_when_solved)"
+            if rec.failed and settings.on_plant_failure == "stop":
+                stop_reason = f"trial {rec.index} failed on the plant (on_plant_failure = 'stop'): {rec.failed}"
+                say(f"  stopping: {stop_reason}")
+            write_summary()
+            save_checkpoint()
     if policy_fn is None:
-        structure = _structure(scenario, 1)
-        policy_fn = _rollout.controller_function(structure, theta, scenario.u_max)
-    result = LearningResult(scenario, records, trajectories, theta, policy_fn, out, time.perf_counter() - t_run)
+        policy_fn = _rollout.controller_function(_structure(scenario, 1), theta, scenario.u_max)
+    result = LearningResult(scenario, records, trajectories, theta, policy_fn, out, time.perf_counter() - t_run,
+                            stop_reason, resumed_from)
     if out is not None:
-        policy_fn.save(str(out / "policy.casadi"))
-        _write_json(out / "summary.json", _summary(scenario, settings, records, result.wall_s))
-        if plots:
+        _atomic(out / "policy.casadi", lambda path: policy_fn.save(str(path)))
+        write_summary()
+        if plots and trajectories:
             _plots(result)
     say(f"[{scenario.name}] {'solved after ' + format(result.experience_to_solve_s, '.1f') + ' s of experience' if result.solved else 'not solved'}"
         f"; wall time {result.wall_s:.0f} s")
     return result
+
+
+def _train_gp(X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray | None, settings: GPSettings, trial: int,
+              say: _Log) -> GPModel:
+    """GP fit warm-started from the previous hyperparameters; when they fail on the new data (not finite,
+    or no Cholesky factor even with jitter) the fit is retried once from the default start."""
+    try:
+        return GPModel(settings).fit(X, Y, log_hyp0=log_hyp)
+    except (CholeskyError, ValueError) as exc:
+        if log_hyp is None:
+            if isinstance(exc, CholeskyError):
+                raise CholeskyError(f"trial {trial}: GP training on n = {X.shape[0]} points failed: {exc}") from exc
+            raise
+        warnings.warn(f"trial {trial}: GP training from the previous hyperparameters failed ({exc}); "
+                      "retrying from the default start", RuntimeWarning, stacklevel=3)
+        say(f"  GP: the previous hyperparameters failed on the new data ({exc}); retrying from the default start")
+    try:
+        return GPModel(settings).fit(X, Y, log_hyp0=None)
+    except CholeskyError as exc:
+        raise CholeskyError(f"trial {trial}: GP training on n = {X.shape[0]} points failed: {exc}") from exc
 
 
 def _policy_shape(structure: _rollout.Structure):
@@ -342,7 +543,8 @@ def _random_policy(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
     return rng.uniform(-scenario.u_max, scenario.u_max, size=(scenario.steps, scenario.U))
 
 
-def _summary(scenario: Scenario, settings: LearnSettings, records: list[TrialRecord], wall: float) -> dict[str, Any]:
+def _summary(scenario: Scenario, settings: LearnSettings, records: list[TrialRecord], wall: float,
+             stop_reason: str | None = None, resumed_from: int | None = None) -> dict[str, Any]:
     solved = [r for r in records if r.solved]
     return {
         "format": "pilco-casadi.summary/1",
@@ -353,6 +555,8 @@ def _summary(scenario: Scenario, settings: LearnSettings, records: list[TrialRec
         "solved": bool(solved),
         "experience_to_solve_s": solved[0].experience_s if solved else None,
         "wall_s": wall,
+        "stop_reason": stop_reason,
+        "resumed_from": resumed_from,
         "trials": [asdict(r) for r in records],
     }
 

@@ -1,0 +1,296 @@
+"""Checkpoints: exact round trips, atomic commit, validation on resume, and runs killed with SIGKILL resumed
+to the same result as an uninterrupted run."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pilco_casadi import checkpoint as ckpt
+from pilco_casadi.learner import LearnSettings, learn
+from pilco_casadi.optimize import PolicySearchSettings
+from pilco_casadi.scenarios import get_scenario
+from pilco_casadi.trajectory import Trajectory
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def small_run():
+    """Pendulum, 2 s trials, 10 centres, 1 random + 3 learned trials, 20 iterations per search. No time cap
+    can cut a search short (max_time_s far above the ~1 s a search takes), so the run is deterministic."""
+    sc = get_scenario("pendulum").replace(centres=10, duration_s=2.0, random_trials=1)
+    st = LearnSettings(seed=7, trials=3, search=PolicySearchSettings(max_iter=20, max_time_s=1e4))
+    return sc, st
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    sc, st = small_run()
+    out = tmp_path_factory.mktemp("reference")
+    result = learn(sc, st, out, log=None, plots=False)
+    return result, out
+
+
+def assert_same_trajectory(a: Trajectory, b: Trajectory) -> None:
+    for name in ("times", "states", "observed", "actions", "requested", "clipped", "costs"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.failed, a.dt, a.noise_std, a.state_names, a.action_names) == (
+        b.failed, b.dt, b.noise_std, b.state_names, b.action_names)
+
+
+def make_trajectory(rng, steps, failed=None, costs=True):
+    states = rng.normal(size=(steps + 1, 2))
+    actions = rng.uniform(-1, 1, size=(steps, 1))
+    return Trajectory(np.arange(steps + 1) * 0.1, states, states + 0.01 * rng.normal(size=states.shape), actions,
+                      1.5 * actions, np.abs(1.5 * actions) > 1, rng.uniform(size=steps + 1) if costs else None, 0.1,
+                      ("theta", "dtheta"), ("u",), 0.01, failed)
+
+
+def make_checkpoint(n_trials=2, seed=0):
+    rng = np.random.default_rng(seed)
+    trajectories = [make_trajectory(rng, 5), make_trajectory(rng, 3, failed="step 3: CVODE error", costs=False)][:n_trials]
+    records = [{"index": i, "kind": "random", "steps": t.n_steps} for i, t in enumerate(trajectories)]
+    return ckpt.Checkpoint(
+        scenario={"name": "p", "mu0": [0.0, 0.1]}, settings={"seed": seed, "search": {"max_iter": 3}},
+        records=records, trajectories=trajectories, theta=rng.normal(size=7), log_hyp=rng.normal(size=(2, 5)),
+        rng_state=ckpt.generator_state(rng), experience_s=0.1 * 8, stop_reason=None,
+    )
+
+
+def test_generator_state_survives_json_and_continues_the_same_stream():
+    rng = np.random.default_rng(12345)
+    rng.normal(size=17)  # move away from the seed state
+    state = json.loads(json.dumps(ckpt.generator_state(rng)))
+    expected = rng.normal(size=50)
+    np.testing.assert_array_equal(ckpt.generator_from_state(state).normal(size=50), expected)
+    with pytest.raises(ValueError, match="rng_state"):
+        ckpt.generator_from_state({"bit_generator": "NoSuchGenerator"})
+    with pytest.raises(ValueError, match="rng"):
+        ckpt.generator_state(np.random.RandomState(0))
+
+
+def test_checkpoint_round_trip_is_exact_and_needs_no_pickle(tmp_path):
+    original = make_checkpoint()
+    path = ckpt.write_checkpoint(tmp_path, original)
+    assert json.loads(path.read_text())["format"] == ckpt.FORMAT
+    loaded = ckpt.read_checkpoint(tmp_path)  # reads the archive with allow_pickle=False
+    assert loaded.complete_trials == 2
+    for a, b in zip(original.trajectories, loaded.trajectories):
+        assert_same_trajectory(a, b)
+    assert loaded.trajectories[1].costs is None and loaded.trajectories[1].failed == "step 3: CVODE error"
+    np.testing.assert_array_equal(loaded.theta, original.theta)
+    np.testing.assert_array_equal(loaded.log_hyp, original.log_hyp)
+    assert loaded.records == original.records and loaded.scenario == original.scenario
+    assert loaded.settings == original.settings and loaded.experience_s == original.experience_s
+    np.testing.assert_array_equal(ckpt.generator_from_state(loaded.rng_state).uniform(size=9),
+                                  ckpt.generator_from_state(original.rng_state).uniform(size=9))
+    with np.load(tmp_path / json.loads(path.read_text())["data"], allow_pickle=False) as data:
+        assert all(data[k].dtype != object for k in data.files)
+
+
+def test_only_the_archive_named_by_the_json_counts_and_older_ones_are_removed(tmp_path):
+    ckpt.write_checkpoint(tmp_path, make_checkpoint(1))
+    ckpt.write_checkpoint(tmp_path, make_checkpoint(2))
+    assert sorted(p.name for p in tmp_path.glob("checkpoint_*.npz")) == ["checkpoint_02.npz"]
+    # a run killed after writing the next archive but before replacing the JSON file: the JSON still
+    # names the complete archive of the last trial, which is read as it was
+    np.savez(tmp_path / "checkpoint_03.npz", theta=np.zeros(3))
+    assert ckpt.read_checkpoint(tmp_path).complete_trials == 2
+    assert not list(tmp_path.glob(".*.tmp*"))  # no temporary file is left behind by a completed write
+
+
+def test_damaged_or_foreign_checkpoints_are_refused_with_the_reason(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no checkpoint.json"):
+        ckpt.read_checkpoint(tmp_path)
+    path = ckpt.write_checkpoint(tmp_path, make_checkpoint())
+    meta = json.loads(path.read_text())
+    data = tmp_path / meta["data"]
+    blob = bytearray(data.read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    data.write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match="SHA-256"):
+        ckpt.read_checkpoint(tmp_path)
+    data.unlink()
+    with pytest.raises(FileNotFoundError, match="missing"):
+        ckpt.read_checkpoint(tmp_path)
+    path.write_text(json.dumps({**meta, "format": "something-else/9"}))
+    with pytest.raises(ValueError, match="format"):
+        ckpt.read_checkpoint(tmp_path)
+
+
+def test_differences_name_every_changed_key():
+    saved = {"a": 1, "b": {"c": [1.0, 2.0], "d": "x"}}
+    assert ckpt.differences(saved, {"a": 1, "b": {"c": (1.0, 2.0), "d": "x"}}) == []
+    diff = ckpt.differences(saved, {"a": 2, "b": {"c": [1.0, 2.5], "e": 0}})
+    assert [d.split(":")[0] for d in diff] == ["a", "b.c", "b.d", "b.e"]
+
+
+def test_a_finished_run_resumed_is_unchanged(reference):
+    result, out = reference
+    sc, st = small_run()
+    again = learn(sc, st, out, log=None, plots=False, resume=True)
+    assert again.resumed_from == len(result.trials) == 4
+    for a, b in zip(result.trajectories, again.trajectories):
+        assert_same_trajectory(a, b)
+    np.testing.assert_array_equal(again.theta, result.theta)
+
+
+def test_resume_refuses_another_scenario_or_other_settings(reference):
+    _, out = reference
+    sc, st = small_run()
+    with pytest.raises(ValueError, match=r"scenario\.centres: saved 10, now 12"):
+        learn(sc.replace(centres=12), st, out, log=None, resume=True)
+    with pytest.raises(ValueError, match=r"settings\.seed: saved 7, now 8"):
+        learn(sc, LearnSettings(seed=8, trials=3, search=st.search), out, log=None, resume=True)
+    with pytest.raises(ValueError, match="out_dir"):
+        learn(sc, st, None, log=None, resume=True)
+    # the command line says the same and exits with status 2
+    proc = subprocess.run([sys.executable, "-m", "pilco_casadi.cli", "learn", "pendulum", "--resume", str(out)],
+                          capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 2 and "scenario.duration_s: saved 2.0, now 4.0" in proc.stderr
+
+
+def test_every_trial_leaves_a_checkpoint_of_the_run_so_far(reference):
+    result, out = reference
+    loaded = ckpt.read_checkpoint(out)
+    assert loaded.complete_trials == 4 and loaded.stop_reason is None
+    assert [r["kind"] for r in loaded.records] == ["random", "learned", "learned", "learned"]
+    for a, b in zip(result.trajectories, loaded.trajectories):
+        assert_same_trajectory(a, b)
+    np.testing.assert_array_equal(loaded.theta, result.theta)
+    for i, tr in enumerate(result.trajectories):  # per-trial files too
+        assert_same_trajectory(Trajectory.load(out / f"trial_{i:02d}.npz"), tr)
+
+
+# -- runs killed with SIGKILL --------------------------------------------------------------------------
+
+DRIVER = textwrap.dedent('''
+    """Runs a learning run with a slowed-down policy search or trial, marking where it is in a file."""
+    import json, os, sys, time
+    from pathlib import Path
+
+    import pilco_casadi.learner as learner
+    import pilco_casadi.plant as plant
+
+    mode, config, out, marker = sys.argv[1], Path(sys.argv[2]), sys.argv[3], Path(sys.argv[4])
+
+    def mark(text):
+        tmp = marker.with_name(marker.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, marker)
+
+    if mode == "search":  # every evaluation of the objective sleeps: the kill lands inside a search
+        minimise, count = learner.minimise, [0]
+
+        def slow_minimise(fun, theta0, settings=None, **kw):
+            count[0] += 1
+            def slow(theta):
+                mark(f"search {count[0]} running")
+                time.sleep(0.05)
+                return fun(theta)
+            return minimise(slow, theta0, settings, **kw)
+
+        learner.minimise = slow_minimise
+    else:  # every plant step sleeps: the kill lands inside a trial
+        rollout, advance, count = plant.FMUPlant.rollout, plant.FMUPlant._advance, [0]
+
+        def slow_rollout(self, *args, **kw):
+            mark(f"trial {count[0]} running")
+            tr = rollout(self, *args, **kw)
+            mark(f"trial {count[0]} done")
+            count[0] += 1
+            return tr
+
+        def slow_advance(self, u):
+            time.sleep(0.03)
+            return advance(self, u)
+
+        plant.FMUPlant.rollout, plant.FMUPlant._advance = slow_rollout, slow_advance
+
+    from pilco_casadi.scenarios import Scenario
+    cfg = json.loads(config.read_text())
+    learner.learn(Scenario(**cfg["scenario"]), learner.LearnSettings.from_dict(cfg["settings"]), out, log=None,
+                  plots=False)
+''')
+
+
+def run_and_kill(tmp_path, mode, wait_for, delay_s):
+    sc, st = small_run()
+    (tmp_path / "driver.py").write_text(DRIVER)
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"scenario": sc.to_dict(), "settings": st.to_dict()}))
+    out, marker = tmp_path / "run", tmp_path / "marker.txt"
+    proc = subprocess.Popen([sys.executable, str(tmp_path / "driver.py"), mode, str(config), str(out), str(marker)],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (marker.is_file() and marker.read_text() == wait_for):
+            if proc.poll() is not None:
+                pytest.fail(f"the run ended before '{wait_for}': {proc.stderr.read()[-2000:]}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"no '{wait_for}' within 120 s (marker: {marker.read_text() if marker.is_file() else None})")
+            time.sleep(0.01)
+        time.sleep(delay_s)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    return out, marker
+
+
+def check_resumed_equals_reference(out, reference, killed_in_trial):
+    result, ref_out = reference
+    # nothing completed before the kill was lost: the checkpoint holds every trial before the one killed
+    loaded = ckpt.read_checkpoint(out)
+    assert loaded.complete_trials == killed_in_trial
+    for a, b in zip(result.trajectories, loaded.trajectories):
+        assert_same_trajectory(a, b)
+    assert not (out / f"trial_{killed_in_trial:02d}.npz").exists()
+    # resumed from the command line, with scenario and settings read from the checkpoint
+    proc = subprocess.run([sys.executable, "-m", "pilco_casadi.cli", "learn", "--resume", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"resuming {out} after {killed_in_trial} complete trial(s) of 4" in proc.stdout
+    final = ckpt.read_checkpoint(out)
+    assert final.complete_trials == 4
+    for i, (a, b) in enumerate(zip(result.trajectories, final.trajectories)):
+        assert_same_trajectory(a, b)
+        assert_same_trajectory(Trajectory.load(out / f"trial_{i:02d}.npz"), a)
+    np.testing.assert_array_equal(final.theta, result.theta)
+    np.testing.assert_array_equal(final.log_hyp, ckpt.read_checkpoint(ref_out).log_hyp)
+    assert final.rng_state == ckpt.read_checkpoint(ref_out).rng_state
+    ref_policy, policy = (ca.Function.load(str(d / "policy.casadi")) for d in (ref_out, out))
+    for x in np.random.default_rng(0).normal(size=(5, 2)):
+        assert float(policy(x)) == float(ref_policy(x))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resumed_from"] == killed_in_trial
+    ref_summary = json.loads((ref_out / "summary.json").read_text())
+    for key in ("actual_cost", "predicted_cost", "experience_s", "steps", "search_iterations"):
+        assert [t[key] for t in summary["trials"]] == [t[key] for t in ref_summary["trials"]], key
+
+
+@pytest.mark.slow
+def test_run_killed_during_a_policy_search_resumes_to_the_uninterrupted_result(tmp_path, reference):
+    # the second search runs before trial 2; 0.3 s is about 6 of its slowed evaluations
+    out, _ = run_and_kill(tmp_path, "search", "search 2 running", 0.3)
+    check_resumed_equals_reference(out, reference, killed_in_trial=2)
+
+
+@pytest.mark.slow
+def test_run_killed_during_a_trial_resumes_to_the_uninterrupted_result(tmp_path, reference):
+    # trial 2 takes at least 20 steps x 0.03 s = 0.6 s; the kill comes 0.15 s after it started
+    out, marker = run_and_kill(tmp_path, "trial", "trial 2 running", 0.15)
+    assert marker.read_text() == "trial 2 running"  # killed inside the trial, not after it
+    check_resumed_equals_reference(out, reference, killed_in_trial=2)
