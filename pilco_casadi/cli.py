@@ -62,28 +62,60 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_build_fmus)
 
 
+_LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "optimizer", "max_iter", "max_search_time",
+                      "stop_when_solved", "on_plant_failure")
+
+
 def _cmd_learn(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pilco_casadi.checkpoint import has_checkpoint, read_checkpoint
     from pilco_casadi.learner import LearnSettings, learn
     from pilco_casadi.optimize import PolicySearchSettings
-    from pilco_casadi.scenarios import get_scenario
+    from pilco_casadi.scenarios import Scenario, get_scenario
 
     try:
-        scenario = get_scenario(args.scenario)
-        changes = {}
-        if args.random_trials is not None:
-            changes["random_trials"] = args.random_trials
-        if args.centres is not None:
-            changes["centres"] = args.centres
-        if changes:
-            scenario = scenario.replace(**changes)
-        search = PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time)
+        if args.resume is not None and args.out is not None and Path(args.out) != Path(args.resume):
+            raise ValueError(f"--out: expected the folder given to --resume ({args.resume}) or nothing, got {args.out}")
+        if args.scenario is None:
+            # scenario and settings come from the checkpoint of the run being resumed
+            if args.resume is None:
+                raise ValueError("SCENARIO: expected a scenario name or .toml file (or --resume DIR alone), got nothing")
+            given = [f"--{o.replace('_', '-')}" for o in _LEARN_RUN_OPTIONS if getattr(args, o) not in (None, False)]
+            if given:
+                raise ValueError(f"{', '.join(given)}: without SCENARIO the run's scenario and settings are read "
+                                 f"from {args.resume}/checkpoint.json; give SCENARIO too, or drop these options")
+            if not has_checkpoint(args.resume):
+                raise FileNotFoundError(f"--resume: no checkpoint.json in {args.resume}; give SCENARIO to start a run")
+            ck = read_checkpoint(args.resume)
+            scenario = Scenario(**ck.scenario)
+            settings = LearnSettings.from_dict(ck.settings)
+        else:
+            scenario = get_scenario(args.scenario)
+            changes = {}
+            if args.random_trials is not None:
+                changes["random_trials"] = args.random_trials
+            if args.centres is not None:
+                changes["centres"] = args.centres
+            if changes:
+                scenario = scenario.replace(**changes)
+            search = PolicySearchSettings(
+                method=args.optimizer or "lbfgs",
+                max_iter=150 if args.max_iter is None else args.max_iter,
+                max_time_s=600.0 if args.max_search_time is None else args.max_search_time,
+            )
+            settings = LearnSettings(seed=0 if args.seed is None else args.seed, trials=args.trials, search=search,
+                                     stop_when_solved=args.stop_when_solved,
+                                     on_plant_failure=args.on_plant_failure or "continue")
+        out = args.resume or args.out or f"runs/{scenario.name}-seed{settings.seed}"
+        result = learn(scenario, settings, out, resume=args.resume is not None)
     except (ValueError, FileNotFoundError) as exc:
         print(f"pilco-casadi learn: {exc}", file=sys.stderr)
         return 2
-    out = args.out or f"runs/{scenario.name}-seed{args.seed}"
-    settings = LearnSettings(seed=args.seed, trials=args.trials, search=search, stop_when_solved=args.stop_when_solved)
-    result = learn(scenario, settings, out)
-    print(f"results in {out}/ (summary.json, policy.casadi, trial_XX.npz, learning_curve.png, final_trial.png)")
+    print(f"results in {out}/ (summary.json, policy.casadi, trial_XX.npz, checkpoint.json, learning_curve.png, "
+          "final_trial.png)")
+    if result.stop_reason:
+        print(f"stopped early: {result.stop_reason}")
     return 0 if result.solved or not args.require_solved else 1
 
 
@@ -93,18 +125,26 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
         help="learn a policy on a scenario's FMU plant (Algorithm 1 of the paper)",
         description="Random trials, then repeatedly: train the GP dynamics model, optimise the policy on the "
         "moment-matching prediction, run one trial on the FMU plant. SCENARIO is cartpole, pendubot, "
-        "double-pendulum, pendulum or a scenario .toml file.",
+        "double-pendulum, pendulum or a scenario .toml file. A checkpoint is written after every trial; "
+        "--resume DIR continues the run in DIR from its last complete trial, with the same result as an "
+        "uninterrupted run (SCENARIO and the options may then be left out: they are read from the checkpoint; "
+        "when given they must match it).",
     )
-    p.add_argument("scenario", metavar="SCENARIO")
-    p.add_argument("--seed", type=int, default=0, help="seed of the run's random generator (default 0)")
+    p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None)
+    p.add_argument("--seed", type=int, default=None, help="seed of the run's random generator (default 0)")
     p.add_argument("--trials", type=int, default=None, help="number of learned trials (default: the scenario's)")
     p.add_argument("--random-trials", type=int, default=None, help="number of initial random trials")
     p.add_argument("--centres", type=int, default=None, help="number of RBF centres of the policy")
     p.add_argument("--out", default=None, help="output folder (default runs/<scenario>-seed<S>)")
-    p.add_argument("--optimizer", choices=["lbfgs", "ipopt"], default="lbfgs", help="policy optimiser")
-    p.add_argument("--max-iter", type=int, default=150, help="iteration cap of each policy search")
-    p.add_argument("--max-search-time", type=float, default=600.0, help="wall-time cap (s) of each policy search")
+    p.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue the run whose checkpoint.json is in DIR (a fresh run when DIR has none)")
+    p.add_argument("--optimizer", choices=["lbfgs", "ipopt"], default=None, help="policy optimiser (default lbfgs)")
+    p.add_argument("--max-iter", type=int, default=None, help="iteration cap of each policy search (default 150)")
+    p.add_argument("--max-search-time", type=float, default=None,
+                   help="wall-time cap (s) of each policy search (default 600)")
     p.add_argument("--stop-when-solved", action="store_true", help="stop after the first solved trial")
+    p.add_argument("--on-plant-failure", choices=["continue", "stop"], default=None,
+                   help="after a trial in which the FMU failed: go on learning (default) or stop the run")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")
     p.set_defaults(func=_cmd_learn)
 
