@@ -541,14 +541,15 @@ def _train_single(
     def objective(theta: np.ndarray) -> tuple[float, np.ndarray]:
         counts["nfev"] += 1
         try:
-            with warnings.catch_warnings(record=True) as caught:
+            # overflow and NaN are detected below from the values themselves
+            with warnings.catch_warnings(record=True) as caught, np.errstate(over="ignore", invalid="ignore"):
                 warnings.simplefilter("always")
                 f, g = _nlml_single(Xc, y, theta, gradient=True, max_tries=settings.max_jitter_tries, name=name)
-            jitter_msgs.extend(str(w.message) for w in caught)
+                pen, gpen = _penalty_single(theta, log_std_x, settings)
+            jitter_msgs.extend(str(w.message) for w in caught if "jitter" in str(w.message))
         except CholeskyError as exc:
             failure["cholesky"] = True
             raise _StopTraining(str(exc)) from exc
-        pen, gpen = _penalty_single(theta, log_std_x, settings)
         total = f + pen
         gtot = g + gpen
         if not (np.isfinite(total) and np.all(np.isfinite(gtot))):

@@ -233,6 +233,15 @@ def test_training_keeps_best_hyperparameters_when_objective_turns_non_finite(smo
     assert not res.converged[0]
 
 
+def test_non_finite_objective_at_the_start_raises_value_error_naming_log_hyp0(smooth_data):
+    X, Y = smooth_data
+    log_hyp0 = np.array([[1e12, 0.0, 0.0, 0.0, -3.0]])  # the length-scale penalty overflows to inf
+    with pytest.raises(ValueError, match="log_hyp0: the objective of output 0 is not finite at the starting point"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the stop is also announced as a warning
+            train_gp(X, Y, log_hyp0=log_hyp0)
+
+
 def test_training_on_n1000_d6_e4_finishes(record_property):
     rng = np.random.default_rng(20)
     n, D, E = 1000, 6, 4
