@@ -170,8 +170,9 @@ def test_lqr_gain_satisfies_the_discrete_riccati_equation_and_stabilises():
 
 # -- policy gain and closed loop ---------------------------------------------------------------------------
 def test_policy_gain_matches_central_differences(policy):
-    # AD against central differences: the difference of the steps h and 2h bounds the O(h^2) truncation
-    # (times 4/3), rounding adds eps |u| / h with |u| <= 2.5.
+    # AD against central differences: D_h = K + c h^2 + O(h^4) and D_2h = K + 4 c h^2 + O(h^4), so
+    # |K - D_h| = |D_h - D_2h| / 3 to leading order; the bound takes 4/3 of the difference (covering the
+    # difference's own rounding), plus 10 eps |u| / h for the rounding of D_h itself (|u| <= 2.5).
     K = an.linearise_policy(policy, UPRIGHT)
     assert K.shape == (1, 2)
 
