@@ -5,7 +5,8 @@ For each size the data are ``Y = sin(X W / 2) + 0.01 noise`` with standard-norma
 spread) and of a warm start from the optimum, the L-BFGS-B iterations and evaluations per output, the
 mean time of one likelihood-and-gradient evaluation of one output, and the time of ``GPModel.fit`` factor
 computation (beta and the inverse kernel matrices). The machine load and the BLAS thread setting are
-written alongside, because the shared machine makes wall times vary.
+written alongside, because the shared machine makes wall times vary. The sparse (FITC) model is timed
+for larger n (``--sparse-sizes``): hyperparameters on ``--n-hyper`` points, ``--inducing`` inducing inputs.
 
 Usage::
 
@@ -54,6 +55,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--inputs", type=int, default=6)
     parser.add_argument("--outputs", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--sparse-sizes", type=int, nargs="*", default=[2000, 5000])
+    parser.add_argument("--inducing", type=int, default=200)
+    parser.add_argument("--n-hyper", type=int, default=400)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", type=Path, default=Path(__file__).resolve().parent / "results" / "gp_training.json")
     args = parser.parse_args(argv)
@@ -104,6 +108,29 @@ def main(argv: list[str] | None = None) -> dict:
             f"n={n:5d} D={D} E={E}: cold {statistics.median(cold):7.2f} s  warm {statistics.median(warm):6.2f} s  "
             f"factors {statistics.median(fit):5.2f} s  one evaluation {entry['evaluation_seconds'] * 1e3:6.1f} ms  "
             f"iterations {entry['iterations']}  converged {entry['converged']}",
+            flush=True,
+        )
+    results["sparse"] = []
+    for n in args.sparse_sizes:
+        rng = np.random.default_rng([args.seed, n, 1])
+        X, Y = _data(n, D, E, rng)
+        sparse_settings = gp.SparseGPSettings(n_inducing=args.inducing, n_hyper=args.n_hyper, gp=settings)
+        t0 = time.perf_counter()
+        model = gp.SparseGPModel(sparse_settings).fit(X, Y)
+        total = time.perf_counter() - t0
+        assert model.result_ is not None
+        entry = {
+            "n": n,
+            "n_inducing": args.inducing,
+            "n_hyper": args.n_hyper,
+            "fit_seconds": total,
+            "hyperparameter_seconds": model.result_.wall_time,
+            "factor_seconds": total - model.result_.wall_time,
+        }
+        results["sparse"].append(entry)
+        print(
+            f"FITC n={n:5d} M={args.inducing} (hyperparameters on {args.n_hyper}): fit {total:6.2f} s, "
+            f"of which hyperparameters {model.result_.wall_time:6.2f} s",
             flush=True,
         )
     results["load_average_after"] = list(os.getloadavg())
