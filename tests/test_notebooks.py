@@ -45,6 +45,17 @@ EXPECTED = {
         "02_pendubot/last_trial.gif",
         "02_pendubot/run/policy.casadi",
     ],
+    "03_bring_your_own_fmu.py": [
+        "03_bring_your_own_fmu/fmus/pendulum_me.fmu",
+        "03_bring_your_own_fmu/fmus/PendulumSlave.fmu",
+        "03_bring_your_own_fmu/thirdparty_pendulum.toml",
+        "03_bring_your_own_fmu/plant_check.png",
+        "03_bring_your_own_fmu/learning_curve.png",
+        "03_bring_your_own_fmu/trajectory.png",
+        "03_bring_your_own_fmu/snapshots.png",
+        "03_bring_your_own_fmu/last_trial.gif",
+        "03_bring_your_own_fmu/policy_on_cosimulation_fmu.png",
+    ],
 }
 
 
@@ -96,8 +107,11 @@ def test_notebook_runs_top_to_bottom_with_ci_settings(name, tmp_path, monkeypatc
         path = tmp_path / rel
         assert path.is_file() and path.stat().st_size > 0, f"{name} did not write {rel}"
     figures = os.environ.get("PILCO_NOTEBOOK_FIGURES")
-    if figures:  # keep one look at the figures for a human check
+    if figures:  # keep the files and the executed notebook (with outputs) for a human look
         import shutil
+
+        import nbformat
 
         dest = Path(figures) / Path(name).stem
         shutil.copytree(tmp_path, dest, dirs_exist_ok=True)
+        nbformat.write(nb, dest / (Path(name).stem + ".ipynb"))
