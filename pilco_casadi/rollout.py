@@ -100,6 +100,68 @@ def _sym(name: str, rows: int, cols: int = 1) -> ca.MX:
     return ca.MX.sym(name, rows, cols)
 
 
+def _inline(f: ca.Function, **args: ca.MX) -> dict[str, ca.MX]:
+    """Call ``f`` with its graph spliced into the caller's graph (no call node).
+
+    Inlined blocks are differentiated as part of the caller, so reverse mode computes only the adjoints
+    the caller needs (a call node's reverse would also form the adjoints of the GP data X, beta and iK,
+    an O(n^2 E) waste per step).
+    """
+    return f.call(args, True, False)
+
+
+def _policy_beta(st: Structure, centres: ca.MX, targets: ca.MX, log_ell: ca.MX) -> ca.MX:
+    """The RBF policy's ``beta`` (nc, U): one nc x nc solve per action, independent of the state."""
+    return _policy._rbf_beta_expr(centres, targets, log_ell, st.U, st.nc)
+
+
+def _step_expressions(
+    st: Structure, m: ca.MX, s: ca.MX, gp_data: dict[str, ca.MX], centres: ca.MX, pbeta: ca.MX, log_ell: ca.MX,
+    u_max: ca.MX,
+) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
+    """One PILCO step on symbolic arguments, every block inlined; the policy's ``pbeta`` is given.
+
+    Returns (m_next (Dx, 1), s_next (Dx, Dx), u_mean (U, 1), u_cov (U, U)), the quantities of
+    :func:`step_function` (same operations in the same order, so the same numbers).
+    """
+    Dx, U = st.Dx, st.U
+    if st.angles:
+        aug = _inline(_moments._cached_augment(Dx, tuple(st.angles)), m=m, s=s)
+        ma, sa = aug["M"], aug["S"]
+    else:
+        ma, sa = m, s
+    sa = 0.5 * (sa + sa.T)
+
+    pi = list(st.policy_inputs)
+    spi = sa[pi, pi]
+    rbf = _inline(
+        _moments._cached_gp_moments(st.nc, st.Dpi, U, False),
+        m=ma[pi], s=0.5 * (spi + spi.T), X=centres, beta=pbeta, log_hyp=_policy._rbf_log_hyp_expr(log_ell, U),
+    )
+    sq = _inline(_moments._cached_squash(U), m=rbf["M"], s=0.5 * (rbf["S"] + rbf["S"].T), u_max=u_max)
+    u_mean, u_cov = sq["M"], 0.5 * (sq["S"] + sq["S"].T)
+    c_xa_u = ca.mtimes(sa[:, pi], ca.mtimes(rbf["V"], sq["V"]))  # cov[xa, u] = cov[xa, x_pi] s_pi^{-1} cov[x_pi, u]
+
+    mz = ca.vertcat(ma, u_mean)
+    sz = ca.vertcat(ca.horzcat(sa, c_xa_u), ca.horzcat(c_xa_u.T, u_cov))
+    sz = 0.5 * (sz + sz.T)
+
+    gi = gp_input_index(st)
+    gp = _inline(_moments._cached_gp_moments(st.n, st.Dgp, Dx, True), m=mz[gi], s=sz[gi, gi], **gp_data)
+    c_x_d = ca.mtimes(sz[:Dx, gi], gp["V"])  # cov[x, Delta]; x is the head of xa
+    m_next = m + gp["M"]
+    s_next = s + gp["S"] + c_x_d + c_x_d.T
+    s_next = 0.5 * (s_next + s_next.T)
+    return m_next, s_next, u_mean, u_cov
+
+
+def _gp_symbols(st: Structure) -> dict[str, ca.MX]:
+    return {
+        "X": _sym("X", st.n, st.Dgp), "beta": _sym("beta", st.n, st.Dx),
+        "log_hyp": _sym("log_hyp", st.Dx, st.Dgp + 2), "iK": _sym("iK", st.n, st.n * st.Dx),
+    }
+
+
 @functools.lru_cache(maxsize=32)
 def step_function(structure: Structure) -> ca.Function:
     """One PILCO step p(x_t) -> p(x_{t+1}) with the squashed RBF policy, as a casadi.Function.
@@ -116,45 +178,75 @@ def step_function(structure: Structure) -> ca.Function:
     u_mean (U, 1), u_cov (U, U) : the action distribution at time t
     """
     st = structure
-    Dx, U, Dxa = st.Dx, st.U, st.Dxa
-    m, s = _sym("m", Dx), _sym("s", Dx, Dx)
-    X, beta = _sym("X", st.n, st.Dgp), _sym("beta", st.n, Dx)
-    log_hyp, iK = _sym("log_hyp", Dx, st.Dgp + 2), _sym("iK", st.n, st.n * Dx)
-    centres, targets = _sym("centres", st.nc, st.Dpi), _sym("targets", st.nc, U)
-    log_ell, u_max = _sym("log_ell", U, st.Dpi), _sym("u_max", U)
-
-    if st.angles:
-        aug = _moments.augment_function(Dx, list(st.angles))(m=m, s=s)
-        ma, sa = aug["M"], aug["S"]
-    else:
-        ma, sa = m, s
-    sa = 0.5 * (sa + sa.T)
-
-    pi = list(st.policy_inputs)
-    pol = _policy.squashed_rbf_policy_function(st.Dpi, U, st.nc)(
-        m=ma[pi], s=sa[pi, pi], centres=centres, targets=targets, log_ell=log_ell, u_max=u_max
-    )
-    sq = {"M": pol["M"], "S": pol["S"]}
-    c_xa_u = ca.mtimes(sa[:, pi], pol["V"])  # cov[xa, u] = cov[xa, x_pi] s_pi^{-1} cov[x_pi, u]
-
-    mz = ca.vertcat(ma, sq["M"])
-    sz = ca.vertcat(ca.horzcat(sa, c_xa_u), ca.horzcat(c_xa_u.T, sq["S"]))
-    sz = 0.5 * (sz + sz.T)
-
-    gi = gp_input_index(st)
-    gp = _moments.gp_moments_function(st.n, st.Dgp, Dx)(
-        m=mz[gi], s=sz[gi, gi], X=X, beta=beta, log_hyp=log_hyp, iK=iK
-    )
-    c_x_d = ca.mtimes(sz[:Dx, gi], gp["V"])  # cov[x, Delta]; x is the head of xa
-    m_next = m + gp["M"]
-    s_next = s + gp["S"] + c_x_d + c_x_d.T
-    s_next = 0.5 * (s_next + s_next.T)
+    m, s = _sym("m", st.Dx), _sym("s", st.Dx, st.Dx)
+    gp = _gp_symbols(st)
+    centres, targets = _sym("centres", st.nc, st.Dpi), _sym("targets", st.nc, st.U)
+    log_ell, u_max = _sym("log_ell", st.U, st.Dpi), _sym("u_max", st.U)
+    pbeta = _policy_beta(st, centres, targets, log_ell)
+    outs = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max)
     return ca.Function(
         "pilco_step",
-        [m, s, X, beta, log_hyp, iK, centres, targets, log_ell, u_max],
-        [m_next, s_next, sq["M"], sq["S"]],
-        ["m", "s", "X", "beta", "log_hyp", "iK", "centres", "targets", "log_ell", "u_max"],
+        [m, s, *gp.values(), centres, targets, log_ell, u_max],
+        list(outs),
+        ["m", "s", *gp, "centres", "targets", "log_ell", "u_max"],
         ["m_next", "s_next", "u_mean", "u_cov"],
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def _step_core_function(structure: Structure) -> ca.Function:
+    """The step with the policy's beta as an input: (m, s, X, beta, log_hyp, iK, centres, pbeta, log_ell,
+    u_max) -> (m_next, s_next, u_mean, u_cov). The horizon solves pbeta once and calls this T times."""
+    st = structure
+    m, s = _sym("m", st.Dx), _sym("s", st.Dx, st.Dx)
+    gp = _gp_symbols(st)
+    centres, pbeta = _sym("centres", st.nc, st.Dpi), _sym("pbeta", st.nc, st.U)
+    log_ell, u_max = _sym("log_ell", st.U, st.Dpi), _sym("u_max", st.U)
+    outs = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max)
+    return ca.Function(
+        "pilco_step_core",
+        [m, s, *gp.values(), centres, pbeta, log_ell, u_max],
+        list(outs),
+        ["m", "s", *gp, "centres", "pbeta", "log_ell", "u_max"],
+        ["m_next", "s_next", "u_mean", "u_cov"],
+    )
+
+
+def _split_state_policy(st: Structure, z: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
+    """Views (m, s, centres, pbeta, log_ell) of one flat symbol ``z`` (layout of :func:`_step_vjp_function`)."""
+    sizes = [(st.Dx, 1), (st.Dx, st.Dx), (st.nc, st.Dpi), (st.nc, st.U), (st.U, st.Dpi)]
+    parts, k = [], 0
+    for r, c in sizes:
+        parts.append(ca.reshape(z[k : k + r * c], r, c))
+        k += r * c
+    return tuple(parts)
+
+
+@functools.lru_cache(maxsize=32)
+def _step_vjp_function(structure: Structure) -> ca.Function:
+    """Reverse-mode product of one step: the adjoints of (m, s, centres, pbeta, log_ell) given those of
+    (m_next, s_next).
+
+    Inputs ``z`` = [m; vec(s); vec(centres); vec(pbeta); vec(log_ell)], the GP data, ``u_max``,
+    ``adj_m`` (Dx, 1), ``adj_s`` (Dx, Dx); output ``adj_z`` (len(z), 1). Only the adjoints with respect to
+    ``z`` are formed (none of X, beta, iK); the step's forward pass is recomputed inside, so the horizon
+    keeps one step's intermediates at a time.
+    """
+    st = structure
+    nz = st.Dx + st.Dx**2 + st.nc * st.Dpi + st.nc * st.U + st.U * st.Dpi
+    z = _sym("z", nz)
+    m, s, centres, pbeta, log_ell = _split_state_policy(st, z)
+    gp = _gp_symbols(st)
+    u_max = _sym("u_max", st.U)
+    adj_m, adj_s = _sym("adj_m", st.Dx), _sym("adj_s", st.Dx, st.Dx)
+    m_next, s_next, _, _ = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max)
+    adj_z = ca.jtimes(ca.vertcat(m_next, ca.vec(s_next)), z, ca.vertcat(adj_m, ca.vec(adj_s)), True)
+    return ca.Function(
+        "pilco_step_vjp",
+        [z, *gp.values(), u_max, adj_m, adj_s],
+        [adj_z],
+        ["z", *gp, "u_max", "adj_m", "adj_s"],
+        ["adj_z"],
     )
 
 
@@ -175,6 +267,30 @@ def _state_cost_function(Dx: int, angles: tuple[int, ...]) -> ca.Function:
     )
 
 
+def _stage_value(c_mean: ca.MX, c_var: ca.MX, b: ca.MX) -> ca.MX:
+    # sqrt of var + 1e-12: var[c] can reach 0 where the gradient of sqrt is unbounded; 1e-12 shifts
+    # sigma by at most 1e-6, far below the cost's own resolution.
+    return c_mean + b * ca.sqrt(ca.fmax(c_var, 0) + 1e-12)
+
+
+@functools.lru_cache(maxsize=32)
+def _stage_gradient_function(Dx: int, angles: tuple[int, ...]) -> ca.Function:
+    """Gradient of one stage term E[c_t] + b sigma[c_t] with respect to (m_t, s_t).
+
+    Inputs ``m`` (Dx, 1), ``s`` (Dx, Dx), ``target``, ``W``, ``b``; outputs ``g_m`` (Dx, 1), ``g_s`` (Dx, Dx).
+    """
+    Dxa = Dx + 2 * len(angles)
+    ms = _sym("ms", Dx + Dx * Dx)
+    m, s = ms[:Dx], ca.reshape(ms[Dx:], Dx, Dx)
+    target, W, b = _sym("target", Dxa), _sym("W", Dxa, Dxa), _sym("b", 1)
+    c = _inline(_state_cost_function(Dx, angles), m=m, s=s, target=target, W=W)
+    g = ca.gradient(_stage_value(c["mean"], c["var"], b), ms)
+    return ca.Function(
+        "stage_gradient", [ms, target, W, b], [g[:Dx], ca.reshape(g[Dx:], Dx, Dx)],
+        ["ms", "target", "W", "b"], ["g_m", "g_s"],
+    )
+
+
 _DATA_INPUTS = ("X", "beta", "log_hyp", "iK")
 _POLICY_INPUTS = ("centres", "targets", "log_ell", "u_max")
 
@@ -182,6 +298,9 @@ _POLICY_INPUTS = ("centres", "targets", "log_ell", "u_max")
 @functools.lru_cache(maxsize=16)
 def horizon_function(structure: Structure) -> ca.Function:
     """The T-step prediction from p(x_0) = N(mu0, S0) as one casadi.Function.
+
+    The policy's beta (an nc x nc solve per action) depends only on the policy parameters: it is solved
+    once per evaluation, not once per step.
 
     Inputs
     ------
@@ -196,11 +315,14 @@ def horizon_function(structure: Structure) -> ca.Function:
     J (1, 1) : sum_{t=1}^{T} E[c_t] + b sqrt(var[c_t])   (eq. 2 when b = 0, eq. 5 otherwise)
     """
     st = structure
-    step = step_function(st)
+    step = _step_core_function(st)
     cost = _state_cost_function(st.Dx, st.angles)
     mu0, S0 = _sym("mu0", st.Dx), _sym("S0", st.Dx, st.Dx)
-    data = {k: _sym(k, *step.size_in(k)) for k in _DATA_INPUTS + _POLICY_INPUTS}
+    data = {k: _sym(k, *step_function(st).size_in(k)) for k in _DATA_INPUTS + _POLICY_INPUTS}
     target, W, b = _sym("target", st.Dxa), _sym("W", st.Dxa, st.Dxa), _sym("b", 1)
+    pbeta = _policy_beta(st, data["centres"], data["targets"], data["log_ell"])
+    gp = {k: data[k] for k in _DATA_INPUTS}
+    pol = dict(centres=data["centres"], pbeta=pbeta, log_ell=data["log_ell"], u_max=data["u_max"])
     m, s = mu0, 0.5 * (S0 + S0.T)
     Ms, Ss, cm, cv = [m], [s], [], []
     c0 = cost(m, s, target, W)
@@ -208,16 +330,14 @@ def horizon_function(structure: Structure) -> ca.Function:
     cv.append(c0[1])
     J = 0
     for _ in range(st.T):
-        out = step(m=m, s=s, **data)
+        out = step(m=m, s=s, **gp, **pol)
         m, s = out["m_next"], out["s_next"]
         c_mean, c_var = cost(m, s, target, W)
         Ms.append(m)
         Ss.append(s)
         cm.append(c_mean)
         cv.append(c_var)
-        # sqrt of var + 1e-12: var[c] can reach 0 where the gradient of sqrt is unbounded; 1e-12 shifts
-        # sigma by at most 1e-6, far below the cost's own resolution.
-        J = J + c_mean + b * ca.sqrt(ca.fmax(c_var, 0) + 1e-12)
+        J = J + _stage_value(c_mean, c_var, b)
     names = ["mu0", "S0", *_DATA_INPUTS, *_POLICY_INPUTS, "target", "W", "b"]
     inputs = [mu0, S0, *(data[k] for k in _DATA_INPUTS + _POLICY_INPUTS), target, W, b]
     return ca.Function(
@@ -236,15 +356,54 @@ def value_function(structure: Structure) -> ca.Function:
     Inputs are those of :func:`horizon_function`, with the policy parameters replaced by ``theta``
     ((nc Dpi + nc U + U Dpi, 1), layout of :func:`pilco_casadi.policy.pack_rbf`). Outputs: ``J`` (1, 1),
     ``dJ`` (n_theta, 1).
+
+    The gradient is an explicit adjoint sweep over the horizon: a forward pass stores (m_t, s_t), then a
+    backward pass calls one step's reverse-mode product (:func:`_step_vjp_function`) per step, from
+    t = T - 1 down to 0, accumulating the adjoints of the policy's centres, beta and length-scales; the
+    policy's beta solve is differentiated once at the end. Each backward call recomputes its step's
+    forward pass (checkpointing: memory of one step, not of T), and no adjoint of the GP data is formed.
     """
     st = structure
-    hor = horizon_function(st)
+    step = _step_core_function(st)
+    vjp = _step_vjp_function(st)
+    cost = _state_cost_function(st.Dx, st.angles)
+    stage_grad = _stage_gradient_function(st.Dx, st.angles)
     shape = _policy.RBFPolicyShape(st.Dpi, st.U, st.nc)
     theta = _sym("theta", shape.size)
     centres, targets, log_ell = _policy.unpack_rbf(theta, shape)
+    pbeta = _policy_beta(st, centres, targets, log_ell)
+    hor = horizon_function(st)
     sym = {k: _sym(k, *hor.size_in(k)) for k in ("mu0", "S0", *_DATA_INPUTS, "u_max", "target", "W", "b")}
-    J = hor(centres=centres, targets=targets, log_ell=log_ell, **sym)["J"]
-    dJ = ca.gradient(J, theta)
+    gp = {k: sym[k] for k in _DATA_INPUTS}
+    u_max, target, W, b = sym["u_max"], sym["target"], sym["W"], sym["b"]
+
+    ms = [sym["mu0"]]
+    ss = [0.5 * (sym["S0"] + sym["S0"].T)]
+    J = 0
+    for _ in range(st.T):
+        out = step(m=ms[-1], s=ss[-1], **gp, centres=centres, pbeta=pbeta, log_ell=log_ell, u_max=u_max)
+        ms.append(out["m_next"])
+        ss.append(out["s_next"])
+        c_mean, c_var = cost(ms[-1], ss[-1], target, W)
+        J = J + _stage_value(c_mean, c_var, b)
+
+    def stage(t: int) -> tuple[ca.MX, ca.MX]:
+        g = stage_grad(ms=ca.vertcat(ms[t], ca.vec(ss[t])), target=target, W=W, b=b)
+        return g["g_m"], g["g_s"]
+
+    pz = st.Dx + st.Dx**2  # policy adjoints follow (m, s) in z
+    adj_m, adj_s = stage(st.T)
+    adj_pol = 0
+    for t in range(st.T - 1, -1, -1):
+        z = ca.vertcat(ms[t], ca.vec(ss[t]), ca.vec(centres), ca.vec(pbeta), ca.vec(log_ell))
+        adj_z = vjp(z=z, **gp, u_max=u_max, adj_m=adj_m, adj_s=adj_s)["adj_z"]
+        adj_pol = adj_pol + adj_z[pz:]
+        adj_m, adj_s = adj_z[: st.Dx], ca.reshape(adj_z[st.Dx : pz], st.Dx, st.Dx)
+        if t > 0:
+            g_m, g_s = stage(t)
+            adj_m, adj_s = adj_m + g_m, adj_s + g_s
+    # chain the policy adjoints (centres, pbeta, log_ell) back to theta through the one beta solve
+    dJ = ca.jtimes(ca.vertcat(ca.vec(centres), ca.vec(pbeta), ca.vec(log_ell)), theta, adj_pol, True)
     names = ["theta", *sym]
     return ca.Function("pilco_value", [theta, *sym.values()], [J, dJ], names, ["J", "dJ"])
 
