@@ -112,6 +112,14 @@ def cholesky_jitter(
         Naming the matrix and its condition number when every attempt failed, or naming the matrix
         when it holds NaN or inf entries (LAPACK would otherwise return a NaN factor silently).
     """
+    L, jitter = _cholesky_quiet(K, name, max_tries, initial_jitter)
+    if jitter > 0.0:
+        warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} on the diagonal", RuntimeWarning, stacklevel=2)
+    return L, jitter
+
+
+def _cholesky_quiet(K: ArrayLike, name: str, max_tries: int, initial_jitter: float) -> tuple[np.ndarray, float]:
+    """:func:`cholesky_jitter` without the warning: the caller reports the jitter."""
     K = np.asarray(K, dtype=float)
     if not np.all(np.isfinite(K)):
         bad = int(K.size - np.count_nonzero(np.isfinite(K)))
@@ -129,7 +137,6 @@ def cholesky_jitter(
         except np.linalg.LinAlgError:
             jitter *= 10.0
             continue
-        warnings.warn(f"{name}: Cholesky needed jitter {jitter:.3g} on the diagonal", RuntimeWarning, stacklevel=2)
         return L, jitter
     cond = np.linalg.cond(K)
     raise CholeskyError(
@@ -408,15 +415,29 @@ def default_log_hyp(X: ArrayLike, Y: ArrayLike, settings: GPSettings | None = No
 
 
 def _nlml_single(
-    X: np.ndarray, y: np.ndarray, theta: np.ndarray, *, gradient: bool, max_tries: int, name: str
+    X: np.ndarray,
+    y: np.ndarray,
+    theta: np.ndarray,
+    *,
+    gradient: bool,
+    max_tries: int,
+    name: str,
+    jitter_log: list[str] | None = None,
 ) -> tuple[float, np.ndarray | None]:
-    """Negative log marginal likelihood of one output and its gradient w.r.t. ``theta`` (D + 2,)."""
+    """Negative log marginal likelihood of one output and its gradient w.r.t. ``theta`` (D + 2,).
+
+    Jitter is reported by a warning, or appended to ``jitter_log`` when one is given."""
     n, D = X.shape
     Kf, Z = _noisy_kernel(X, theta)
     s2 = float(np.exp(2.0 * theta[D + 1]))
     K = Kf.copy()
     K[np.diag_indices(n)] += s2
-    L, _ = cholesky_jitter(K, name=name, max_tries=max_tries)
+    if jitter_log is None:
+        L, _ = cholesky_jitter(K, name=name, max_tries=max_tries)
+    else:
+        L, jitter = _cholesky_quiet(K, name, max_tries, 1e-10)
+        if jitter > 0.0:
+            jitter_log.append(f"{name}: Cholesky needed jitter {jitter:.3g} on the diagonal")
     del K
     a = scipy.linalg.cho_solve((L, True), y, check_finite=False)
     f = 0.5 * float(y @ a) + float(np.sum(np.log(np.diag(L)))) + 0.5 * n * _LOG_2PI
@@ -525,6 +546,35 @@ def hyperparameter_penalty(
     return pen, grad
 
 
+def _into_penalty_range(log_hyp0: np.ndarray, log_std_x: np.ndarray, settings: GPSettings) -> np.ndarray:
+    """Move a starting point that lies far outside the penalised range onto the range boundary.
+
+    With ``u`` a penalty term's base (e.g. ``(log alpha - log sigma) / log snr_max``), a term with
+    ``|u| > 1.5`` (penalty above 1e5 for p = 30) is reset to ``|u| = 1``. No optimum lies there: at a
+    stationary point ``u <= (n log snr_max / p)^(1 / (p - 1))`` = 1.31 even for n = 1e4. Far outside,
+    the penalty dominates the first line search and can leave the optimiser in a poor region, and a
+    noise below the rounding level of K makes the likelihood need jitter and lose its dependence on sigma.
+    """
+    D = log_std_x.size
+    theta = log_hyp0.copy()
+    r = np.log(settings.ell_ratio_max)
+    u = (theta[:, :D] - log_std_x) / r
+    far = np.abs(u) > 1.5
+    theta[:, :D] = np.where(far, log_std_x + np.sign(u) * r, theta[:, :D])
+    q = np.log(settings.snr_max)
+    v = (theta[:, D] - theta[:, D + 1]) / q
+    far_snr = np.abs(v) > 1.5
+    theta[:, D + 1] = np.where(far_snr, theta[:, D] - np.sign(v) * q, theta[:, D + 1])
+    moved = np.flatnonzero(np.any(far, axis=1) | far_snr)
+    if moved.size:
+        warnings.warn(
+            f"log_hyp0: output(s) {moved.tolist()} start far outside the penalised range; moved onto its boundary",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return theta
+
+
 class _StopTraining(Exception):
     """Raised inside the objective when an evaluation is not finite."""
 
@@ -542,11 +592,11 @@ def _train_single(
         counts["nfev"] += 1
         try:
             # overflow and NaN are detected below from the values themselves
-            with warnings.catch_warnings(record=True) as caught, np.errstate(over="ignore", invalid="ignore"):
-                warnings.simplefilter("always")
-                f, g = _nlml_single(Xc, y, theta, gradient=True, max_tries=settings.max_jitter_tries, name=name)
+            with np.errstate(over="ignore", invalid="ignore"):
+                f, g = _nlml_single(
+                    Xc, y, theta, gradient=True, max_tries=settings.max_jitter_tries, name=name, jitter_log=jitter_msgs
+                )
                 pen, gpen = _penalty_single(theta, log_std_x, settings)
-            jitter_msgs.extend(str(w.message) for w in caught if "jitter" in str(w.message))
         except CholeskyError as exc:
             failure["cholesky"] = True
             raise _StopTraining(str(exc)) from exc
@@ -627,7 +677,8 @@ def train_gp(
     X : (n, D) array, training inputs, n >= 2
     Y : (n, E) array, training targets
     log_hyp0 : (E, D + 2) array, optional
-        Starting point (e.g. the previous hyperparameters); by default :func:`default_log_hyp`.
+        Starting point (e.g. the previous hyperparameters); by default :func:`default_log_hyp`. Terms
+        far outside the penalised range (penalty above 1e5) are moved onto its boundary, with a warning.
     settings : GPSettings, optional
 
     Returns
@@ -643,11 +694,11 @@ def train_gp(
     X, Y = _check_data(X, Y)
     n, D = X.shape
     E = Y.shape[1]
+    log_std_x = np.log(_input_spread(X, "X"))
     if log_hyp0 is None:
         theta0 = default_log_hyp(X, Y, settings)
     else:
-        theta0 = as_matrix("log_hyp0", log_hyp0, E, D + 2).copy()
-    log_std_x = np.log(_input_spread(X, "X"))
+        theta0 = _into_penalty_range(as_matrix("log_hyp0", log_hyp0, E, D + 2), log_std_x, settings)
     Xc = X - np.mean(X, axis=0)
     out = np.empty((E, D + 2))
     nlml = np.empty(E)

@@ -235,11 +235,11 @@ def test_training_keeps_best_hyperparameters_when_objective_turns_non_finite(smo
 
 def test_non_finite_objective_at_the_start_raises_value_error_naming_log_hyp0(smooth_data):
     X, Y = smooth_data
-    log_hyp0 = np.array([[1e12, 0.0, 0.0, 0.0, -3.0]])  # the length-scale penalty overflows to inf
+    Y_huge = Y * 1e160  # y^T K^{-1} y overflows to inf
     with pytest.raises(ValueError, match="log_hyp0: the objective of output 0 is not finite at the starting point"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # the stop is also announced as a warning
-            train_gp(X, Y, log_hyp0=log_hyp0)
+            train_gp(X, Y_huge, log_hyp0=default_log_hyp(X, Y))
 
 
 def test_training_on_n1000_d6_e4_finishes(record_property):
@@ -277,6 +277,44 @@ def test_nearly_duplicated_inputs_factorise_with_jitter_warning():
     assert 0.0 < jitter <= 1e-3
     # L L^T reproduces K + jitter I to rounding (entries O(1), n = 40)
     np.testing.assert_allclose(L @ L.T, K + jitter * np.eye(40), atol=1e-12)
+
+
+def test_training_from_a_start_far_outside_the_penalty_range_is_moved_and_recovers():
+    rng = np.random.default_rng(31)
+    X0 = rng.uniform(-2, 2, size=(30, 2))
+    X = np.r_[X0, X0]  # every input twice: the repeats reveal the noise
+    Y = np.sin(X[:, :1]) + 0.01 * rng.normal(size=(60, 1))
+    log_hyp0 = np.array([[0.0, 9.0, 0.0, -20.0]])  # ell_2 = 8000, noise 2e-9 (SNR 5e8)
+    with pytest.warns(RuntimeWarning, match=r"log_hyp0: output\(s\) \[0\] start far outside the penalised range"):
+        res = train_gp(X, Y, log_hyp0=log_hyp0)
+    assert res.converged[0]
+    # 60 noise samples: relative standard error 1 / sqrt(120) = 9 %; 4 SE. Measured 0.0086.
+    assert abs(np.exp(res.log_hyp[0, -1]) / 0.01 - 1.0) < 4.0 / np.sqrt(120.0)
+
+
+def test_warm_start_just_beyond_the_penalty_walls_is_kept(smooth_data):
+    X, Y = smooth_data
+    log_std = np.log(np.std(X, axis=0, ddof=1))
+    # u = 1.2 on a length-scale and on the SNR: outside the flat range but where optima can lie
+    log_hyp0 = np.r_[log_std + 1.2 * np.log(100.0) * np.array([1.0, 0.0, 0.0]), 0.0, -1.2 * np.log(1000.0)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no "moved" warning (and no other)
+        res = train_gp(X, Y, log_hyp0=log_hyp0[None, :])
+    assert res.converged[0]
+
+
+def test_training_reports_jitter_when_the_noise_is_below_rounding():
+    rng = np.random.default_rng(32)
+    X0 = rng.uniform(-2, 2, size=(30, 2))
+    X = np.r_[X0, X0]
+    Y = np.sin(X[:, :1]) + 0.01 * rng.normal(size=(60, 1))
+    settings = GPSettings(snr_max=1e12, max_iter=5)  # a range that admits the singular start
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = train_gp(X, Y, log_hyp0=np.array([[0.0, 0.0, 0.0, -20.0]]), settings=settings)
+    messages = [str(w.message) for w in caught]
+    assert any("output 0:" in m and "likelihood evaluations needed Cholesky jitter" in m for m in messages), messages
+    assert np.all(np.isfinite(res.log_hyp)) and np.isfinite(res.nlml[0])
 
 
 def test_hopeless_matrix_raises_cholesky_error_naming_it():
