@@ -56,6 +56,15 @@ EXPECTED = {
         "03_bring_your_own_fmu/last_trial.gif",
         "03_bring_your_own_fmu/policy_on_cosimulation_fmu.png",
     ],
+    "04_analysis_and_export.py": [
+        "04_analysis_and_export/poles.png",
+        "04_analysis_and_export/linear_vs_nonlinear.png",
+        "04_analysis_and_export/c/pendulum_policy.c",
+        "04_analysis_and_export/c/pendulum_policy.h",
+        "04_analysis_and_export/c/pendulum_policy.so",
+        "04_analysis_and_export/pendulum_policy.fmu",
+        "04_analysis_and_export/cosimulation.png",
+    ],
 }
 
 
