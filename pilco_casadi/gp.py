@@ -550,8 +550,10 @@ def _into_penalty_range(log_hyp0: np.ndarray, log_std_x: np.ndarray, settings: G
     """Move a starting point that lies far outside the penalised range onto the range boundary.
 
     With ``u`` a penalty term's base (e.g. ``(log alpha - log sigma) / log snr_max``), a term with
-    ``|u| > 1.5`` (penalty above 1e5 for p = 30) is reset to ``|u| = 1``. No optimum lies there: at a
-    stationary point ``u <= (n log snr_max / p)^(1 / (p - 1))`` = 1.31 even for n = 1e4. Far outside,
+    ``|u| > 1.5`` (penalty above 1e5 for p = 30) is reset to ``|u| = 1``. No optimum lies there: for
+    the SNR a stationary point has ``u <= (n log snr_max / p)^(1 / (p - 1))`` = 1.31 even for n = 1e4
+    (the evidence gradient in log sigma is at most n); for a length-scale ``|u| = 1.5`` would need an
+    evidence gradient of ``p 1.5^(p-1) / log ell_ratio_max`` ~ 8e5 to balance the penalty. Far outside,
     the penalty dominates the first line search and can leave the optimiser in a poor region, and a
     noise below the rounding level of K makes the likelihood need jitter and lose its dependence on sigma.
     """
