@@ -8,7 +8,9 @@ Two optimisers work on the same CasADi value-and-gradient Function:
 Both are capped in iterations and wall time, and both return the best parameters seen during the search
 (not only the solver's last iterate): a search that ends badly never makes the policy worse than its start.
 A non-finite value or gradient is reported to the optimiser as a failed point (L-BFGS-B: a large value, so
-its line search backs off; IPOPT: an evaluation error, so it cuts the step) and is never returned.
+its line search backs off; IPOPT: a NaN, which it treats as an evaluation error and cuts the step) and is
+never returned. When L-BFGS-B gives up after such failures with iterations to spare, it is restarted from
+the best point so far with a fresh quasi-Newton memory (at most ``max_restarts`` times).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ class PolicySearchSettings:
     max_time_s : wall-time cap in seconds (checked at every evaluation)
     tol : relative tolerance on the value
     memory : number of correction pairs of the quasi-Newton approximation
+    max_restarts : L-BFGS-B restarts from the best point after a search that failed on non-finite evaluations
     verbose : print one line per iteration
     """
 
@@ -46,6 +49,7 @@ class PolicySearchSettings:
     max_time_s: float = 600.0
     tol: float = 1e-9
     memory: int = 20
+    max_restarts: int = 2
     verbose: bool = False
 
     def __post_init__(self) -> None:
@@ -55,6 +59,8 @@ class PolicySearchSettings:
             raise ValueError(f"max_iter: expected a positive integer, got {self.max_iter}")
         if not self.max_time_s > 0:
             raise ValueError(f"max_time_s: expected a positive number of seconds, got {self.max_time_s}")
+        if int(self.max_restarts) != self.max_restarts or self.max_restarts < 0:
+            raise ValueError(f"max_restarts: expected a non-negative integer, got {self.max_restarts!r}")
 
 
 @dataclass
@@ -95,6 +101,7 @@ class _Tracker:
         self.best_theta: np.ndarray | None = None
         self.best_value = math.inf
         self.n_eval = 0
+        self.n_failed = 0
         self.history: list[float] = []
         self.stop_on_time = True
         self._last: tuple[bytes, tuple[float, np.ndarray, bool]] | None = None
@@ -110,6 +117,7 @@ class _Tracker:
         value = float(value)
         grad = np.asarray(grad, dtype=float).ravel()
         ok = math.isfinite(value) and bool(np.all(np.isfinite(grad)))
+        self.n_failed += not ok
         if ok and value < self.best_value:
             self.best_value, self.best_theta = value, np.array(theta, dtype=float)
         self.history.append(self.best_value)
@@ -185,18 +193,33 @@ def _run_lbfgs(tracker: _Tracker, theta0: np.ndarray, settings: PolicySearchSett
         if settings.verbose:
             print(f"    iter {iters[0]:4d}  best J = {tracker.best_value:.6g}", flush=True)
 
+    start, total, restarts, message = theta0, 0, 0, ""
     try:
-        res = scipy.optimize.minimize(
-            fg,
-            theta0,
-            jac=True,
-            method="L-BFGS-B",
-            callback=cb,
-            options={"maxiter": settings.max_iter, "maxcor": settings.memory, "ftol": settings.tol, "gtol": 1e-10},
-        )
-        return int(res.nit), str(res.message)
+        while True:
+            failed_before, best_before = tracker.n_failed, tracker.best_value
+            res = scipy.optimize.minimize(
+                fg,
+                start,
+                jac=True,
+                method="L-BFGS-B",
+                callback=cb,
+                options={"maxiter": settings.max_iter - total, "maxcor": settings.memory, "ftol": settings.tol,
+                         "gtol": 1e-10},
+            )
+            total += int(res.nit)
+            message = str(res.message)
+            hit_failures = tracker.n_failed > failed_before
+            if (res.success or not hit_failures or total >= settings.max_iter or restarts >= settings.max_restarts
+                    or not tracker.best_value < best_before):
+                break
+            restarts += 1  # the line search gave up next to a non-finite region: fresh memory from the best point
+            start = tracker.best_theta
+            fail_value[0] = abs(tracker.best_value) * 10 + 1e3
     except _TimeUp:
         return iters[0], f"time limit of {settings.max_time_s:g} s reached"
+    if restarts:
+        message += f" (restarted {restarts} time(s) from the best point after non-finite evaluations)"
+    return total, message
 
 
 class _IpoptCallback(ca.Callback):
@@ -222,9 +245,7 @@ class _IpoptCallback(ca.Callback):
 
     def eval(self, arg):
         value, grad, ok = self.tracker(np.asarray(arg[0]).ravel())
-        if not ok:
-            raise RuntimeError("non-finite objective")
-        return [value]
+        return [value if ok else math.nan]  # IPOPT cuts the step back on a NaN, without a traceback
 
     def has_jacobian(self):
         return True
@@ -255,9 +276,7 @@ class _IpoptJacobian(ca.Callback):
     def eval(self, arg):
         theta = np.asarray(arg[0]).ravel()
         value, grad, ok = self.tracker(theta)
-        if not ok:
-            raise RuntimeError("non-finite gradient")
-        return [grad.reshape(1, -1)]
+        return [grad.reshape(1, -1) if ok else np.full((1, self.n), math.nan)]
 
 
 def _run_ipopt(tracker: _Tracker, theta0: np.ndarray, settings: PolicySearchSettings) -> tuple[int, str]:
@@ -274,6 +293,7 @@ def _run_ipopt(tracker: _Tracker, theta0: np.ndarray, settings: PolicySearchSett
         "ipopt.print_level": 5 if settings.verbose else 0,
         "ipopt.sb": "yes",
         "print_time": False,
+        "show_eval_warnings": False,  # a NaN is an expected, handled event: no warning per evaluation
     }
     solver = ca.nlpsol("policy_search", "ipopt", {"x": x, "f": cb(x)}, opts)
     try:
