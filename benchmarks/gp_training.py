@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> dict:
             "iterations": res.iterations.tolist(),
             "evaluations": res.evaluations.tolist(),
             "warm_iterations": model.result_.iterations.tolist(),
+            "warm_evaluations": model.result_.evaluations.tolist(),
             "converged": res.converged.tolist(),
             "noise_std": np.exp(res.log_hyp[:, -1]).tolist(),
         }
