@@ -1,0 +1,192 @@
+"""Specifications of the fast paths: the explicit adjoint sweep of value_function, padding to size buckets
+(pilco_casadi.compiled.pad_gp_data / padded_size) and the compiled, disk-cached Functions."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pilco_casadi import policy as P
+from pilco_casadi import rollout as R
+from pilco_casadi.compiled import CompileSettings, compiled_function, pad_gp_data, padded_size
+from pilco_casadi.gp import kernel_factors
+from pilco_casadi.scenarios import get_scenario
+
+ANGLES, GP_IN, POL_IN = (2,), (0, 1, 3, 4, 5), (0, 1, 3, 4, 5)  # cart-pole layout
+
+
+def problem(n: int, nc: int, seed: int = 0) -> tuple[dict, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, 6))
+    Y = 0.1 * np.sin(X[:, :4] + X[:, 4:5]) + 0.02 * rng.normal(size=(n, 4))
+    log_hyp = np.column_stack([np.full((4, 6), np.log(1.5)), np.full(4, np.log(0.3)), np.full(4, np.log(0.02))])
+    beta, iK = kernel_factors(X, Y, log_hyp)
+    sc = get_scenario("cartpole")
+    fixed = dict(
+        mu0=np.array([0.0, 0.1, 0.2, 0.0]), S0=0.01 * np.eye(4), X=X, beta=beta, log_hyp=log_hyp,
+        iK=np.hstack(list(iK)), u_max=np.array([10.0]), target=sc.cost_target, W=sc.cost_W,
+    )
+    shape = P.RBFPolicyShape(5, 1, nc)
+    theta = P.pack_rbf(rng.normal(size=(nc, 5)), 0.5 * rng.normal(size=(nc, 1)), np.log(np.full((1, 5), 0.9)), shape)
+    return fixed, theta
+
+
+def structure(n: int, nc: int, T: int) -> R.Structure:
+    return R.Structure(n, 4, 1, nc, T, ANGLES, GP_IN, POL_IN)
+
+
+def reference_value_function(st: R.Structure) -> ca.Function:
+    """CasADi's own reverse mode through the horizon Function: an independent route to dJ."""
+    hor = R.horizon_function(st)
+    shape = P.RBFPolicyShape(st.Dpi, st.U, st.nc)
+    theta = ca.MX.sym("theta", shape.size)
+    c, t, l = P.unpack_rbf(theta, shape)
+    sym = {k: ca.MX.sym(k, *hor.size_in(k)) for k in ("mu0", "S0", "X", "beta", "log_hyp", "iK", "u_max",
+                                                       "target", "W", "b")}
+    J = hor(centres=c, targets=t, log_ell=l, **sym)["J"]
+    return ca.Function("ref", [theta, *sym.values()], [J, ca.gradient(J, theta)], ["theta", *sym], ["J", "dJ"])
+
+
+@pytest.mark.parametrize("b", [0.0, -0.2])
+def test_adjoint_sweep_gradient_equals_casadi_reverse_mode_through_the_horizon(b):
+    st = structure(15, 4, 6)
+    fixed, theta = problem(15, 4)
+    new = R.value_function(st)(theta=theta, b=b, **fixed)
+    ref = reference_value_function(st)(theta=theta, b=b, **fixed)
+    # both are exact derivatives of the same graph in a different order of operations: only rounding
+    # differs, a few hundred operations deep, so 1e-11 relative is ample and far below any real error
+    assert float(new["J"]) == pytest.approx(float(ref["J"]), rel=1e-13)
+    np.testing.assert_allclose(np.asarray(new["dJ"]), np.asarray(ref["dJ"]), rtol=1e-11, atol=1e-13)
+
+
+def test_value_gradient_with_exploration_term_matches_central_differences():
+    st = structure(15, 4, 6)
+    fixed, theta = problem(15, 4, seed=3)
+    f = R.value_function(st)
+    g = np.asarray(f(theta=theta, b=-0.2, **fixed)["dJ"]).ravel()
+    rng = np.random.default_rng(7)
+    h = 1e-5
+    for _ in range(3):
+        d = rng.normal(size=theta.shape)
+        fd = (float(f(theta=theta + h * d, b=-0.2, **fixed)["J"]) - float(f(theta=theta - h * d, b=-0.2, **fixed)["J"])) / (2 * h)
+        # central differences: truncation h^2 |J'''| / 6 ~ 1e-10 |d|^3, rounding eps |J| / h ~ 1e-10 for J ~ 6
+        assert float(g @ d) == pytest.approx(fd, rel=1e-6, abs=1e-8)
+
+
+def test_step_function_equals_the_core_step_with_the_policy_beta_solved_outside():
+    st = structure(10, 3, 1)
+    fixed, theta = problem(10, 3, seed=1)
+    c, t, l = P.unpack_rbf(theta, P.RBFPolicyShape(5, 1, 3))
+    gp = {k: fixed[k] for k in ("X", "beta", "log_hyp", "iK")}
+    args = dict(m=fixed["mu0"], s=fixed["S0"], centres=c, log_ell=l, u_max=fixed["u_max"], **gp)
+    a = R.step_function(st)(targets=t, **args)
+    b = R._step_core_function(st)(pbeta=P.rbf_beta(c, t, l), **args)
+    for key in ("m_next", "s_next", "u_mean", "u_cov"):
+        # the same solve, once in the graph and once in NumPy: rounding of an nc = 3 system only
+        np.testing.assert_allclose(np.asarray(a[key]), np.asarray(b[key]), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("n_pad", [16, 23])
+def test_padding_leaves_value_gradient_and_trajectory_unchanged(n_pad):
+    n, nc, T = 12, 4, 5
+    fixed, theta = problem(n, nc, seed=2)
+    padded = dict(fixed, **pad_gp_data({k: fixed[k] for k in ("X", "beta", "log_hyp", "iK")}, n_pad))
+    a = R.value_function(structure(n, nc, T))(theta=theta, b=-0.1, **fixed)
+    b = R.value_function(structure(n_pad, nc, T))(theta=theta, b=-0.1, **padded)
+    # padded points add terms multiplied by exact zeros (0 * finite = 0): only the summation order of
+    # the matrix products may differ, so agreement is to rounding, 1e-13 relative
+    assert float(b["J"]) == pytest.approx(float(a["J"]), rel=1e-13)
+    np.testing.assert_allclose(np.asarray(b["dJ"]), np.asarray(a["dJ"]), rtol=1e-12, atol=1e-14)
+    c, t, l = P.unpack_rbf(theta, P.RBFPolicyShape(5, 1, nc))
+    pol = dict(centres=c, targets=t, log_ell=l, b=0)
+    ha = R.horizon_function(structure(n, nc, T))(**fixed, **pol)
+    hb = R.horizon_function(structure(n_pad, nc, T))(**padded, **pol)
+    for key in ("M", "S", "cost_mean", "cost_var"):
+        np.testing.assert_allclose(np.asarray(hb[key]), np.asarray(ha[key]), rtol=1e-12, atol=1e-15)
+
+
+def test_pad_gp_data_shapes_and_zero_blocks():
+    fixed, _ = problem(5, 2)
+    p = pad_gp_data({k: fixed[k] for k in ("X", "beta", "log_hyp", "iK")}, 8)
+    assert p["X"].shape == (8, 6) and p["beta"].shape == (8, 4) and p["iK"].shape == (8, 32)
+    np.testing.assert_array_equal(p["X"][5:], np.repeat(fixed["X"][:1], 3, axis=0))
+    assert not p["beta"][5:].any()
+    for a in range(4):
+        block = p["iK"][:, 8 * a : 8 * (a + 1)]
+        np.testing.assert_array_equal(block[:5, :5], fixed["iK"][:, 5 * a : 5 * (a + 1)])
+        assert not block[5:].any() and not block[:, 5:].any()
+
+
+def test_padded_size_is_a_growing_bucket_within_the_ratio():
+    sizes = [padded_size(n) for n in range(1, 2000)]
+    assert all(s >= n and s % 8 == 0 for n, s in zip(range(1, 2000), sizes))
+    assert sizes == sorted(sizes)
+    assert len(set(sizes)) < 30  # about log(2000 / 8) / log(1.25) ~ 25 buckets, not 2000 graphs
+    for n, s in zip(range(1, 2000), sizes):
+        assert s <= max(8, 1.25 * n + 8)  # one ratio step, then rounding up to the multiple
+    assert padded_size(40) == padded_size(40)  # the learner's trials of 40 points reuse buckets
+    assert padded_size(100, ratio=2.0, multiple=10) == 160
+
+
+def test_bad_padding_arguments_name_the_argument():
+    fixed, _ = problem(5, 2)
+    data = {k: fixed[k] for k in ("X", "beta", "log_hyp", "iK")}
+    with pytest.raises(ValueError, match="n_pad: expected an integer >= n = 5"):
+        pad_gp_data(data, 4)
+    with pytest.raises(ValueError, match="data\\['iK'\\]: expected shape \\(5, 20\\)"):
+        pad_gp_data(dict(data, iK=data["iK"][:, :-1]), 8)
+    with pytest.raises(ValueError, match="data: expected a dict with key 'beta'"):
+        pad_gp_data({k: v for k, v in data.items() if k != "beta"}, 8)
+    with pytest.raises(ValueError, match="n: expected a positive integer"):
+        padded_size(0)
+    with pytest.raises(ValueError, match="ratio"):
+        padded_size(10, ratio=1.0)
+
+
+def test_compiled_value_function_equals_the_virtual_machine_and_is_cached(tmp_path):
+    st = structure(6, 2, 3)
+    fixed, theta = problem(6, 2, seed=4)
+    vm = R.value_function(st)
+    # -O0 keeps this test's compile short; the optimised flags change speed, not the arithmetic
+    settings = CompileSettings(cache_dir=tmp_path, flags=("-O0",))
+    native = compiled_function(vm, settings)
+    assert "External" in str(native) or native.class_name() == "GenericExternal"
+    assert native.name_in() == vm.name_in() and native.name_out() == vm.name_out()
+    a = vm(theta=theta, b=-0.1, **fixed)
+    b = native(theta=theta, b=-0.1, **fixed)
+    # the same operations compiled by gcc instead of interpreted: rounding only (no -ffast-math)
+    assert float(b["J"]) == pytest.approx(float(a["J"]), rel=1e-14)
+    np.testing.assert_allclose(np.asarray(b["dJ"]), np.asarray(a["dJ"]), rtol=1e-12, atol=1e-15)
+    libs = sorted(tmp_path.glob("*.so"))
+    assert len(libs) == 1
+    stamp = libs[0].stat().st_mtime_ns
+    again = compiled_function(R.value_function(st), settings)  # a new trial of the same shapes
+    assert sorted(tmp_path.glob("*.so")) == libs and libs[0].stat().st_mtime_ns == stamp
+    assert float(again(theta=theta, b=-0.1, **fixed)["J"]) == float(b["J"])
+
+
+def test_compilation_can_be_switched_off(tmp_path, monkeypatch):
+    x = ca.MX.sym("x", 2)
+    f = ca.Function("f_off", [x], [ca.sin(x)], ["x"], ["y"])
+    assert compiled_function(f, CompileSettings(enabled=False, cache_dir=tmp_path)) is f
+    monkeypatch.setenv("PILCO_CASADI_NO_COMPILE", "1")
+    assert compiled_function(f, CompileSettings(cache_dir=tmp_path)) is f
+    assert not list(tmp_path.glob("*.so"))
+
+
+def test_a_failing_compiler_warns_and_falls_back(tmp_path):
+    x = ca.MX.sym("x", 2)
+    f = ca.Function("f_bad", [x], [ca.sin(x)], ["x"], ["y"])
+    with pytest.warns(RuntimeWarning, match="compiling f_bad failed"):
+        g = compiled_function(f, CompileSettings(cache_dir=tmp_path, flags=("-no-such-flag-xyz",)))
+    assert g is f
+
+
+def test_bad_compile_settings_name_the_argument():
+    with pytest.raises(ValueError, match="flags"):
+        CompileSettings(flags="-O2")
+    with pytest.raises(ValueError, match="enabled"):
+        CompileSettings(enabled=1)
+    with pytest.raises(ValueError, match="fn: expected a casadi.Function"):
+        compiled_function(lambda x: x)
