@@ -118,12 +118,14 @@ def _make_cvode_class():
     class _CVode(CVodeSolver):
         def __init__(self, *, atol: float, **kwargs: Any) -> None:
             self.callback_error: BaseException | None = None
+            self.rhs_evaluations = 0
             super().__init__(**kwargs)
             self.npabstol[:] = atol
             if CVodeSVtolerances(self.cvode_mem, self.reltol, self.abstol) != CV_SUCCESS:
                 raise SimulationError("CVODE rejected the tolerances")
 
         def f(self, t, y, ydot, user_data):  # noqa: D401 - CVODE callback
+            self.rhs_evaluations += 1
             try:
                 return super().f(t, y, ydot, user_data)
             except BaseException as exc:  # an exception must not cross the C boundary
@@ -495,6 +497,11 @@ class FMUPlant:
     def time(self) -> float:
         """Current simulation time (s), ``k * dt`` after ``k`` steps since the last reset."""
         return self._k * self.dt
+
+    @property
+    def rhs_evaluations(self) -> int:
+        """Right-hand-side evaluations by CVODE since construction (0 for co-simulation FMUs)."""
+        return 0 if self._solver is None else int(self._solver.rhs_evaluations)
 
     @property
     def state(self) -> np.ndarray:

@@ -3,9 +3,9 @@
 Our FMUs (FMI 3.0 model exchange from ``pilco_casadi.fmu_build``) are checked against CasADi's cvodes
 integrator on the same symbolic model with the action held over each interval. Two third-party FMUs
 that our exporter did not produce are built once per session into a temporary folder from
-``tests/thirdparty``: a hand-written C FMI 2.0 model-exchange pendulum and a pythonfmu FMI 2.0
-co-simulation pendulum. Both implement the pendulum of ``models/pendulum.py`` and are compared with
-cvodes on that model.
+``tests/thirdparty``: a hand-written C FMI 2.0 model-exchange pendulum, a pythonfmu FMI 2.0
+co-simulation pendulum and a pythonfmu3 FMI 3.0 co-simulation pendulum. All implement the pendulum of
+``models/pendulum.py`` and are compared with cvodes on that model.
 """
 
 from __future__ import annotations
@@ -56,8 +56,8 @@ REF_TOL = 1e-13
 # default tolerance 1e-10 on the (non-chaotic) pendulum, measured 4e-8 off the reference: the bound of
 # our own FMUs, 1e-6, applies.
 ME_THIRDPARTY = 1e-6
-# pythonfmu co-simulation FMU: DOP853 at rtol = atol = 1e-12 inside each doStep, 40 steps, states of
-# order 1 to 3. Its global error is of order 1e-10 (measured 8e-11 against the reference); 1e-8 leaves
+# pythonfmu / pythonfmu3 co-simulation FMUs: DOP853 at rtol = atol = 1e-12 inside each doStep, 40 steps, states of
+# order 1 to 3. Their global error is of order 1e-10 (measured 8e-11 and 3e-11); 1e-8 leaves
 # a factor 100 and still fails any error of the hold or of the model (>= 1e-4).
 CS_THIRDPARTY = 1e-8
 
@@ -87,10 +87,15 @@ def _load_builder():
 
 @pytest.fixture(scope="session")
 def thirdparty_fmus(tmp_path_factory) -> dict[str, Path]:
-    """The third-party FMUs, built once per session: "me" (C, FMI 2 ME) and "cs" (pythonfmu, FMI 2 CS)."""
+    """Third-party FMUs built once per session: "me" (C, FMI 2 ME), "cs" (pythonfmu, FMI 2 CS), "cs3"
+    (pythonfmu3, FMI 3 CS)."""
     builder = _load_builder()
     out = tmp_path_factory.mktemp("thirdparty_fmus")
-    return {"me": builder.build_pendulum_me(out), "cs": builder.build_pendulum_cs(out)}
+    return {
+        "me": builder.build_pendulum_me(out),
+        "cs": builder.build_pendulum_cs(out),
+        "cs3": builder.build_pendulum_cs3(out),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -325,6 +330,25 @@ def test_thirdparty_fmi2_co_simulation_matches_reference(thirdparty_fmus):
         again = plant.rollout(actions, x0, 40)  # fmi2Reset of the pythonfmu instance
     np.testing.assert_allclose(traj.states, reference_rollout(model, x0, actions, 0.1), rtol=0, atol=CS_THIRDPARTY)
     np.testing.assert_array_equal(again.states, traj.states)
+
+
+def test_thirdparty_fmi3_co_simulation_matches_reference(thirdparty_fmus):
+    # Its states are outputs with initial="exact": start values are set directly, no state_parameters.
+    model = MODELS["pendulum"]()
+    rng = np.random.default_rng(23)
+    actions = rng.uniform(-2.5, 2.5, size=(40, 1))
+    x0 = np.array([-0.4, 1.0])
+    with pendulum_plant(thirdparty_fmus["cs3"]) as plant:
+        assert (plant.fmi_version, plant.interface) == (3, "CoSimulation")
+        traj = plant.rollout(actions, x0, 40)
+        again = plant.rollout(actions, x0, 40)  # fmi3Reset of the pythonfmu3 instance
+    np.testing.assert_allclose(traj.states, reference_rollout(model, x0, actions, 0.1), rtol=0, atol=CS_THIRDPARTY)
+    np.testing.assert_array_equal(again.states, traj.states)
+    with pendulum_plant(thirdparty_fmus["cs3"], parameters={"dtheta_max": 1.0}) as plant:
+        plant.reset([0.3, 0.0])
+        with pytest.raises(SimulationError, match="PendulumSlave3.fmu"):
+            for _ in range(20):
+                plant.step([0.0])
 
 
 def test_fmu_without_settable_states_needs_state_parameters(thirdparty_fmus):
