@@ -81,7 +81,9 @@ def _resolve_model(model_or_scenario: Any):
         return model_or_scenario
     if isinstance(model_or_scenario, str):
         if model_or_scenario not in MODELS:
-            raise ValueError(f"model_or_scenario: expected a model name among {sorted(MODELS)}, got {model_or_scenario!r}")
+            raise ValueError(
+                f"model_or_scenario: expected a model name among {sorted(MODELS)}, got {model_or_scenario!r}"
+            )
         return MODELS[model_or_scenario]()
     if isinstance(model_or_scenario, Scenario):
         sc = model_or_scenario
@@ -137,7 +139,9 @@ def zoh_discretise(A: Any, B: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return E[:n, :n].copy(), E[:n, n:].copy()
 
 
-def _state_space(A: np.ndarray, B: np.ndarray, dt: float, states: Sequence[str], inputs: Sequence[str], name: str) -> ct.StateSpace:
+def _state_space(
+    A: np.ndarray, B: np.ndarray, dt: float, states: Sequence[str], inputs: Sequence[str], name: str
+) -> ct.StateSpace:
     n = A.shape[0]
     return ct.ss(A, B, np.eye(n), np.zeros((n, B.shape[1])), dt, states=list(states), inputs=list(inputs),
                  outputs=[f"{s}_out" for s in states], name=name)
@@ -383,7 +387,9 @@ def linearise_fmu(
     A, B = J[:, :n], J[:, n:]
     Ad, Bd = zoh_discretise(A, B, h)
     stem = path.stem
-    return (_state_space(A, B, 0, state, action, f"{stem}_c"), _state_space(Ad, Bd, h, state, action, f"{stem}_d"), info)
+    sys_c = _state_space(A, B, 0, state, action, f"{stem}_c")
+    sys_d = _state_space(Ad, Bd, h, state, action, f"{stem}_d")
+    return sys_c, sys_d, info
 
 
 # -- LQR and the policy's linear part ------------------------------------------------------------------
@@ -450,7 +456,8 @@ def _policy_dims(policy_fn: Any) -> tuple[int, int]:
         raise ValueError(f"policy_fn: expected a casadi.Function x (Dx, 1) -> u (U, 1), got {type(policy_fn).__name__}")
     if policy_fn.n_in() != 1 or policy_fn.n_out() != 1:
         raise ValueError(
-            f"policy_fn: expected one input and one output, got {policy_fn.n_in()} inputs and {policy_fn.n_out()} outputs"
+            f"policy_fn: expected one input and one output, got {policy_fn.n_in()} inputs and "
+            f"{policy_fn.n_out()} outputs"
         )
     si, so = policy_fn.size_in(0), policy_fn.size_out(0)
     if si[1] != 1 or so[1] != 1:
@@ -645,7 +652,9 @@ def region_of_attraction(
     settings = settings or RoaSettings()
     Dx, U = _policy_dims(policy_fn)
     if Dx != plant.n_states or U != plant.n_actions:
-        raise ValueError(f"policy_fn: expected ({plant.n_states}, 1) -> ({plant.n_actions}, 1), got ({Dx}, 1) -> ({U}, 1)")
+        raise ValueError(
+            f"policy_fn: expected ({plant.n_states}, 1) -> ({plant.n_actions}, 1), got ({Dx}, 1) -> ({U}, 1)"
+        )
     x0 = as_vector("x_eq", x_eq, Dx)
     sc = as_vector("scale", scale, Dx)
     if np.any(sc <= 0):
@@ -740,7 +749,9 @@ def closed_loop_fixed_point(
     gv = np.asarray(fun(x)[0], dtype=float).reshape(-1)
     if float(np.max(np.abs(gv))) <= tol:
         return x
-    raise RuntimeError(f"closed-loop fixed point: no convergence in {max_iter} Newton steps (|f| = {np.max(np.abs(gv)):.3g})")
+    raise RuntimeError(
+        f"closed-loop fixed point: no convergence in {max_iter} Newton steps (|f| = {np.max(np.abs(gv)):.3g})"
+    )
 
 
 # -- a run folder ---------------------------------------------------------------------------------------
@@ -872,13 +883,15 @@ class CheckReport:
             return "[" + ", ".join(f"{float(a):+.4g}" for a in np.ravel(v)) + "]"
 
         def zs(z: np.ndarray) -> str:
-            return ", ".join(f"{c.real:+.4f}{c.imag:+.4f}j (|z| {abs(c):.4f})" for c in sorted(z, key=lambda c: -abs(c)))
+            ordered = sorted(z, key=lambda c: -abs(c))
+            return ", ".join(f"{c.real:+.4f}{c.imag:+.4f}j (|z| {abs(c):.4f})" for c in ordered)
 
         lqr_rho = float(np.max(np.abs(self.lqr_poles)))
         lines = [
             f"check of the learned policy: scenario {self.scenario}, dt = {self.sys_d.dt:g} s",
             f"  equilibrium x_eq = {vec(self.x_eq)} ({', '.join(self.state_names)}), u_eq = {vec(self.u_eq)}",
-            f"  |f(x_eq, u_eq)| = {float(np.max(np.abs(self.f_eq))):.2e}; policy action at x_eq: {vec(self.policy_offset)}",
+            f"  |f(x_eq, u_eq)| = {float(np.max(np.abs(self.f_eq))):.2e}; "
+            f"policy action at x_eq: {vec(self.policy_offset)}",
             f"  plant A (continuous) = {np.array2string(np.asarray(self.sys_c.A), precision=4)}".replace("\n", " "),
             f"  open-loop poles (discrete): {zs(np.linalg.eigvals(np.asarray(self.sys_d.A)))}",
             f"  policy gain K_pi = dpi/dx: {np.array2string(self.policy_gain, precision=4)}".replace("\n", " "),
@@ -958,7 +971,9 @@ def check_run(run_dir: str | Path, settings: CheckSettings | None = None, scenar
     policy_fn = load_policy(run / "policy.casadi")
     Dx, U = _policy_dims(policy_fn)
     if (Dx, U) != (scenario.Dx, scenario.U):
-        raise ValueError(f"policy: expected ({scenario.Dx}, 1) -> ({scenario.U}, 1) for {scenario.name}, got ({Dx}, 1) -> ({U}, 1)")
+        raise ValueError(
+            f"policy: expected ({scenario.Dx}, 1) -> ({scenario.U}, 1) for {scenario.name}, got ({Dx}, 1) -> ({U}, 1)"
+        )
     x_eq = np.asarray(scenario.cost_target[: scenario.Dx], dtype=float)
     u_eq = np.zeros(scenario.U)
     from pilco_casadi.models import MODELS
@@ -972,7 +987,8 @@ def check_run(run_dir: str | Path, settings: CheckSettings | None = None, scenar
         sys_c, sys_d, info = linearise_fmu(scenario.fmu, scenario.state, scenario.action, x_eq, u_eq, scenario.dt,
                                            parameters=scenario.parameters or None)
         f_eq = info.f_eq
-        how = f"FMU, {info.method}" + (f" differences (error <= {info.error:.1e})" if info.method == "central" else " derivatives")
+        detail = f" differences (error <= {info.error:.1e})" if info.method == "central" else " derivatives"
+        how = f"FMU, {info.method}{detail}"
     # rounding of f at the target: sin(pi) ~ 1e-16 times gains of order 10-100
     if float(np.max(np.abs(f_eq))) > 1e-9:
         raise ValueError(f"x_eq: the target state {x_eq} with u = 0 is not an equilibrium: f = {f_eq}")
@@ -993,7 +1009,8 @@ def check_run(run_dir: str | Path, settings: CheckSettings | None = None, scenar
     offset = np.asarray(policy_fn(x_eq), dtype=float).reshape(-1) - u_eq
     roa = None
     if settings.roa:
-        scale = np.ones(scenario.Dx) if settings.roa_scale is None else as_vector("roa_scale", settings.roa_scale, scenario.Dx)
+        scale = (np.ones(scenario.Dx) if settings.roa_scale is None
+                 else as_vector("roa_scale", settings.roa_scale, scenario.Dx))
         with open_plant(scenario) as plant:
             roa = region_of_attraction(plant, policy_fn, x_eq, scale, np.random.default_rng(settings.seed),
                                        settings.roa_settings, angles=scenario.angles)

@@ -238,7 +238,8 @@ def export_fmu(
     xs_names = _names("state_names", state_names, Dx)
     us_names = _names("action_names", action_names, U)
     if set(xs_names) & set(us_names):
-        raise ValueError(f"action_names: expected names distinct from the state names, got {sorted(set(xs_names) & set(us_names))} in both")
+        both = sorted(set(xs_names) & set(us_names))
+        raise ValueError(f"action_names: expected names distinct from the state names, got {both} in both")
     _c_identifier(model_name, "model_name")
     target = Path(path).expanduser().resolve()
     if target.suffix != ".fmu":
@@ -300,15 +301,20 @@ class PolicyFMU:
             raise FileNotFoundError(f"path: no FMU file at {self.path}")
         md = read_model_description(str(self.path))
         if not md.fmiVersion.startswith("3") or md.modelExchange is None:
-            raise ValueError(f"path: expected an FMI 3.0 model-exchange FMU, got FMI {md.fmiVersion} of {self.path.name}")
+            raise ValueError(
+                f"path: expected an FMI 3.0 model-exchange FMU, got FMI {md.fmiVersion} of {self.path.name}"
+            )
         by_name = {v.name: v for v in md.modelVariables}
         self.state_names = list(state_names)
         self.action_names = list(action_names)
-        for label, names, causality in (("state_names", self.state_names, "input"), ("action_names", self.action_names, "output")):
+        roles = (("state_names", self.state_names, "input"), ("action_names", self.action_names, "output"))
+        for label, names, causality in roles:
             for n in names:
                 v = by_name.get(n)
                 if v is None or v.causality != causality:
-                    raise ValueError(f"{label}: {n!r} is not an {causality} of {self.path.name}; its variables are {sorted(by_name)}")
+                    raise ValueError(
+                        f"{label}: {n!r} is not an {causality} of {self.path.name}; its variables are {sorted(by_name)}"
+                    )
         self._in = [by_name[n].valueReference for n in self.state_names]
         self._out = [by_name[n].valueReference for n in self.action_names]
         self._dir = tempfile.mkdtemp(prefix="pilco_policy_fmu_")

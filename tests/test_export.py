@@ -88,7 +88,8 @@ def test_compiled_c_library_called_through_ctypes_equals_the_function(policy, st
     lib_path = ex.compile_c(ex.export_c(policy, tmp_path, "pendulum_pi"))
     lib = ctypes.CDLL(str(lib_path))
     sz_arg, sz_res, sz_iw, sz_w = (ctypes.c_longlong() for _ in range(4))
-    assert lib.pendulum_pi_work(ctypes.byref(sz_arg), ctypes.byref(sz_res), ctypes.byref(sz_iw), ctypes.byref(sz_w)) == 0
+    sizes = (ctypes.byref(sz_arg), ctypes.byref(sz_res), ctypes.byref(sz_iw), ctypes.byref(sz_w))
+    assert lib.pendulum_pi_work(*sizes) == 0
     w = (ctypes.c_double * max(1, sz_w.value))()
     iw = (ctypes.c_longlong * max(1, sz_iw.value))()
     x_buf, u_buf = (ctypes.c_double * 2)(), (ctypes.c_double * 1)()
@@ -111,7 +112,8 @@ def test_mx_policy_with_two_actions_exports_to_c_and_fmu(tmp_path):
     fn = ca.Function("learned", [x], [2.0 * ca.tanh(ca.mtimes(ca.DM(A), ca.sin(x)) + ca.DM(c))], ["x"], ["u"])
     X = rng.uniform(-4.0, 4.0, (50, 3))
     lib = ex.compile_c(ex.export_c(fn, tmp_path, "two_action_policy"))
-    np.testing.assert_allclose(_values(ca.external("two_action_policy", str(lib)), X), _values(fn, X), rtol=0, atol=1e-12)
+    compiled = ca.external("two_action_policy", str(lib))
+    np.testing.assert_allclose(_values(compiled, X), _values(fn, X), rtol=0, atol=1e-12)
     path = ex.export_fmu(fn, tmp_path / "two.fmu", ["a", "b", "c"], ["u1", "u2"], model_name="two_action_policy")
     with ex.PolicyFMU(path, ["a", "b", "c"], ["u1", "u2"]) as fmu:
         np.testing.assert_allclose(_values(fmu, X), _values(fn, X), rtol=0, atol=1e-12)
