@@ -26,6 +26,7 @@ initialisation (``state_parameters``); with neither, construction fails with
 from __future__ import annotations
 
 import collections
+import functools
 import os
 import shutil
 import tempfile
@@ -111,8 +112,9 @@ class _HeldInput:
         return None
 
 
+@functools.lru_cache(maxsize=1)
 def _make_cvode_class():
-    """Subclass fmpy's CVODE wrapper: absolute tolerance, error capture in the callbacks."""
+    """Subclass fmpy's CVODE wrapper: one absolute tolerance for all states, errors of the callbacks kept."""
     from fmpy.sundials import CV_SUCCESS, CVodeReInit, CVodeSolver, CVodeSVtolerances
 
     class _CVode(CVodeSolver):
@@ -671,6 +673,8 @@ class FMUPlant:
             raise
         except Exception as exc:
             cause = getattr(self._solver, "callback_error", None) or exc
+            if isinstance(cause, (KeyboardInterrupt, SystemExit)):
+                raise cause from None
             raise SimulationError(
                 f"{self.path.name}: integration from t = {t0:g} s to {t1:g} s failed: {cause}{self._recent_log()}"
             ) from cause
@@ -691,13 +695,20 @@ class FMUPlant:
             self._event_iteration(entered_event_mode=False)  # a time event due at the sample instant
         solver.reset(t0)  # the held input jumped at t0
         t = t0
-        while t < t1 - tol:
+        for _ in range(10000):  # events split the interval; a chattering FMU must not hang the loop
+            if t >= t1 - tol:
+                break
             target = t1
             if self._next_event is not None and t < self._next_event < t1:
                 target = self._next_event
             state_event, _, t = solver.step(t, target)
+            if isinstance(solver.callback_error, (KeyboardInterrupt, SystemExit)):
+                raise solver.callback_error
             if solver.callback_error is not None:
-                raise SimulationError(f"the FMU failed inside the right-hand side: {solver.callback_error}")
+                raise SimulationError(
+                    f"{self.path.name}: the FMU failed inside the right-hand side at t = {t:g} s: "
+                    f"{solver.callback_error}{self._recent_log()}"
+                )
             fmu.setTime(t)
             step_event = False
             if needs_completed:
@@ -708,6 +719,8 @@ class FMUPlant:
             if state_event or step_event or time_event:
                 self._event_iteration(entered_event_mode=False)
                 solver.reset(t)
+        else:
+            raise SimulationError(f"{self.path.name}: more than 10000 events between t = {t0:g} s and {t1:g} s")
 
     def rollout(
         self,

@@ -477,6 +477,17 @@ def test_integration_failure_inside_the_fmu_raises_and_rollout_records_it(thirdp
         assert calm.failed is None and calm.n_steps == 20
 
 
+def test_solver_step_limit_turns_into_simulation_error_not_a_hang(thirdparty_fmus):
+    # Ten internal CVODE steps cannot cover 0.1 s at rtol 1e-10 (it needs about a hundred).
+    with pendulum_plant(thirdparty_fmus["me"], max_solver_steps=10) as plant:
+        plant.reset([1.0, 0.0])
+        with pytest.raises(SimulationError, match="integration from t = 0 s to 0.1 s failed"):
+            plant.step([0.0])
+    with pendulum_plant(thirdparty_fmus["me"]) as plant:
+        plant.rollout(np.zeros((3, 1)), [1.0, 0.0], 3)
+        assert plant.rhs_evaluations > 3 * 10
+
+
 @pytest.mark.parametrize("parameters", [{"dtheta_max": 1.0}, {"l": 0.0}], ids=["step-returns-false", "step-raises"])
 def test_co_simulation_failure_raises_simulation_error(thirdparty_fmus, parameters):
     # The pythonfmu model fails its doStep once |dtheta| > dtheta_max, and raises for l = 0.
