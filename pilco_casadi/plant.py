@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pilco_casadi._validation import as_array, as_matrix, as_vector
 from pilco_casadi.trajectory import Trajectory
@@ -180,6 +181,29 @@ class FMUPlant:
     max_solver_steps : int, default 20000
         Bound on CVODE's internal steps per sampling interval (a failure beyond it, never a hang).
 
+    Attributes
+    ----------
+    path : Path
+        The FMU file.
+    state_names, action_names : tuple of str
+        The Dx state and U action variable names.
+    n_states, n_actions : int
+        Dx and U.
+    dt, rtol, atol : float
+        Sampling interval and CVODE tolerances.
+    fmi_version : int
+        2 or 3.
+    interface : str
+        "ModelExchange" or "CoSimulation", the interface being run.
+    action_bounds : numpy.ndarray, shape (2, U), or None
+        Lower and upper action bounds (read-only).
+    parameters : dict of str to float
+        The parameter values set at every reset.
+    state_parameters : dict of str to str
+        State name -> parameter that carries its start value.
+    model_description : fmpy.model_description.ModelDescription
+        The FMU's model description as read by fmpy.
+
     Raises
     ------
     FileNotFoundError
@@ -209,7 +233,7 @@ class FMUPlant:
         dt: float,
         parameters: Mapping[str, float] | None = None,
         *,
-        action_bounds=None,
+        action_bounds: ArrayLike | None = None,
         cost: Callable[[np.ndarray], float] | None = None,
         rtol: float = 1e-10,
         atol: float = 1e-10,
@@ -370,7 +394,7 @@ class FMUPlant:
             )
         return out
 
-    def _check_bounds(self, bounds) -> np.ndarray | None:
+    def _check_bounds(self, bounds: ArrayLike | None) -> np.ndarray | None:
         if bounds is None:
             return None
         b = as_matrix("action_bounds", bounds, 2, self.n_actions)
@@ -510,7 +534,7 @@ class FMUPlant:
         """Copy of the current (Dx,) state (NaN before the first :meth:`reset`)."""
         return self._x.copy()
 
-    def reset(self, x0) -> np.ndarray:
+    def reset(self, x0: ArrayLike) -> np.ndarray:
         """Re-initialise the FMU at time 0 in the state ``x0``.
 
         Parameters
@@ -592,7 +616,7 @@ class FMUPlant:
             maxNumSteps=self.max_solver_steps,
         )
 
-    def _as_action(self, u) -> np.ndarray:
+    def _as_action(self, u: ArrayLike) -> np.ndarray:
         try:
             arr = np.array(u, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -604,7 +628,7 @@ class FMUPlant:
             arr = arr.reshape(-1)
         return as_vector("u", arr, self.n_actions)
 
-    def clip(self, u) -> tuple[np.ndarray, np.ndarray]:
+    def clip(self, u: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Clip an action to ``action_bounds``.
 
         Parameters
@@ -625,7 +649,7 @@ class FMUPlant:
         lo, hi = self.action_bounds
         return np.clip(u, lo, hi), (u < lo) | (u > hi)
 
-    def step(self, u) -> np.ndarray:
+    def step(self, u: ArrayLike) -> np.ndarray:
         """Apply ``u`` (clipped to the bounds) for one sampling interval and return the next state.
 
         Parameters
@@ -724,8 +748,8 @@ class FMUPlant:
 
     def rollout(
         self,
-        policy: Policy | np.ndarray,
-        x0,
+        policy: Policy | ArrayLike,
+        x0: ArrayLike,
         steps: int,
         noise_std: float = 0.0,
         rng: np.random.Generator | None = None,
