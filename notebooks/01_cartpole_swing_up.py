@@ -206,6 +206,8 @@ else:
 # within a handful of trials, the last trial should stay inside its predicted band, and the fresh-rollout
 # success rate measures how reliable the learned swing-up is. With the CI settings (two learned trials,
 # 10 centres, 15 optimiser iterations) none of this can be expected: in our CI runs the pole kept swinging
-# near the bottom, the actual cost stays near its maximum of 40, and the prediction bands widen quickly because the
-# GP has seen only 80 to 120 transitions. The CI run checks that every step of the workflow works and
-# produces its files; it says nothing about how well PILCO learns the cart-pole.
+# near the bottom, the actual cost stayed near its maximum of 40, and the prediction bands widened quickly
+# because the GP had seen only 40 to 80 transitions; the band coverage printed in section 5 then comes out
+# near 100% because the bands span almost everything, not because the model is good. The CI run checks that
+# every step of the workflow works and produces its files; it says nothing about how well PILCO learns the
+# cart-pole.

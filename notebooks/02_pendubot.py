@@ -102,7 +102,7 @@ display(Image(filename=str(OUT / "cost_landscape.png")))
 
 # %%
 schedule = [exploration_weight(i, n_learned, scenario.b0) for i in range(n_learned)]
-print("b per learned trial:", np.round(schedule, 3))
+print("b per learned trial:", np.round(schedule, 3) + 0.0)
 
 # %% [markdown]
 # ## 3. Learning
@@ -117,7 +117,7 @@ print(f"wall time {time.perf_counter() - t0:.1f} s")
 summary = json.loads((run_dir / "summary.json").read_text())
 for t in summary["trials"]:
     pred = "      -" if t["predicted_cost"] is None else f"{t['predicted_cost']:7.2f}"
-    b = "    -" if t["exploration_b"] is None else f"{t['exploration_b']:5.2f}"
+    b = "    -" if t["exploration_b"] is None else f"{t['exploration_b'] + 0.0:5.2f}"  # + 0.0: no "-0.00"
     print(f"trial {t['index']:2d} {t['kind']:8s} b {b}  experience {t['experience_s']:5.1f} s  "
           f"predicted {pred}  actual {t['actual_cost']:6.2f}  solved {t['solved']}")
 plotting.plot_learning_curve(summary["trials"], path=OUT / "learning_curve.png", title="pendubot")
@@ -174,5 +174,6 @@ else:
 # curve should stay near the maximum cost (40 steps) for many trials and then fall once a trial brings
 # the outer tip above the horizontal; the exploration weight is largest in the first trials. With the CI
 # settings (two learned trials, 10 centres, 10 iterations) the links only swing near the bottom, the
-# actual cost stays near 40 and the predicted bands are wide: the run checks the workflow, the exploration
-# schedule (b = -0.2, then 0) and the plots, not the learning result.
+# actual cost stays near 40 and the predicted bands are wide, so the coverage figures printed in section 4
+# come out near 100% because the bands span almost everything, not because the model is good. The run
+# checks the workflow, the exploration schedule (b = -0.2, then 0) and the plots, not the learning result.
