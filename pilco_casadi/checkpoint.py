@@ -33,6 +33,7 @@ import copy
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,7 @@ __all__ = [
     "read_checkpoint",
     "has_checkpoint",
     "remove_checkpoint",
+    "remove_temporary_files",
     "generator_state",
     "generator_from_state",
     "differences",
@@ -77,6 +79,7 @@ class Checkpoint:
     rng_state : dict, ``bit_generator.state`` of the run's Generator after the last complete trial
     experience_s : float, seconds of plant interaction so far
     stop_reason : str or None, why the run stopped before its planned last trial (None: it did not)
+    extra : dict, further JSON-serialisable facts about the run (not used to resume it)
     """
 
     scenario: dict[str, Any]
@@ -296,6 +299,28 @@ def has_checkpoint(folder: str | Path) -> bool:
     bool
     """
     return (Path(folder) / CHECKPOINT_FILE).is_file()
+
+
+def remove_temporary_files(folder: str | Path) -> list[Path]:
+    """Delete the temporary files an interrupted atomic write may have left in ``folder``.
+
+    Temporary files are named ``.<target name>.<pid>.tmp[<suffix>]``; the targets themselves are never
+    touched.
+
+    Parameters
+    ----------
+    folder : str or Path
+
+    Returns
+    -------
+    list of Path, the files removed
+    """
+    removed = []
+    for tmp in Path(folder).glob(".*.tmp*"):
+        if tmp.is_file() and re.fullmatch(r"\..+\.\d+\.tmp(\.\w+)?", tmp.name):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
 
 
 def remove_checkpoint(folder: str | Path) -> None:

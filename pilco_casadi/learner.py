@@ -360,6 +360,8 @@ def learn(
     log_hyp: np.ndarray | None = None
     stop_reason: str | None = None
     resumed_from: int | None = None
+    if out is not None and out.is_dir():
+        _checkpoint.remove_temporary_files(out)  # left by a write that a kill interrupted
     if resume and _checkpoint.has_checkpoint(out):
         ck = _checkpoint.read_checkpoint(out)
         _checkpoint.check_compatible(ck, scenario.to_dict(), settings.to_dict())

@@ -158,6 +158,30 @@ def test_resume_refuses_another_scenario_or_other_settings(reference):
     assert proc.returncode == 2 and "scenario.duration_s: saved 2.0, now 4.0" in proc.stderr
 
 
+def test_learn_command_resume_arguments_are_checked(tmp_path, capsys):
+    from pilco_casadi.cli import main
+
+    assert main(["learn", "--resume", str(tmp_path)]) == 2
+    assert "no checkpoint.json" in capsys.readouterr().err
+    assert main(["learn", "pendulum", "--resume", str(tmp_path), "--out", str(tmp_path / "other")]) == 2
+    assert "--out: expected the folder given to --resume" in capsys.readouterr().err
+    ckpt.write_checkpoint(tmp_path, make_checkpoint())
+    assert main(["learn", "--resume", str(tmp_path), "--seed", "3"]) == 2
+    assert "--seed: without SCENARIO" in capsys.readouterr().err
+    assert main(["learn"]) == 2
+    assert "SCENARIO: expected" in capsys.readouterr().err
+
+
+def test_temporary_files_of_interrupted_writes_are_removed_and_nothing_else(tmp_path):
+    names = [".trial_02.1234.tmp.npz", ".checkpoint.json.77.tmp", ".policy.99.tmp.casadi"]
+    keep = ["trial_02.npz", ".hidden.tmp", "notes.tmp"]
+    for name in names + keep:
+        (tmp_path / name).write_text("x")
+    removed = ckpt.remove_temporary_files(tmp_path)
+    assert sorted(p.name for p in removed) == sorted(names)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(keep)
+
+
 def test_every_trial_leaves_a_checkpoint_of_the_run_so_far(reference):
     result, out = reference
     loaded = ckpt.read_checkpoint(out)
@@ -265,6 +289,7 @@ def check_resumed_equals_reference(out, reference, killed_in_trial):
     assert f"resuming {out} after {killed_in_trial} complete trial(s) of 4" in proc.stdout
     final = ckpt.read_checkpoint(out)
     assert final.complete_trials == 4
+    assert not list(out.glob(".*.tmp*"))  # temporary files of an interrupted write are cleared
     for i, (a, b) in enumerate(zip(result.trajectories, final.trajectories)):
         assert_same_trajectory(a, b)
         assert_same_trajectory(Trajectory.load(out / f"trial_{i:02d}.npz"), a)

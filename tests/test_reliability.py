@@ -378,6 +378,53 @@ def test_cholesky_failure_in_the_learner_names_the_matrix_and_its_condition(monk
     assert ckpt.read_checkpoint(tmp_path).complete_trials == 1  # the experience before the failure is kept
 
 
+def test_jitter_escalation_rescues_a_singular_kernel_matrix_with_a_warning():
+    # the same singular hyperparameters as above, factorised for the moment graphs with the default 8
+    # jitter escalations: the factors are finite, and a warning names the matrix and the jitter used
+    X, Y = gp_data(20)
+    singular = np.array([[8.0, 8.0, 0.0, -69.0]])
+    with pytest.warns(RuntimeWarning, match=r"K \+ sigma\^2 I of output 0: Cholesky needed jitter"):
+        beta, iK = gp_module.kernel_factors(X, Y, singular)
+    assert np.all(np.isfinite(beta)) and np.all(np.isfinite(iK))
+    K = gp_module.se_kernel(X, X, singular[0, :2], singular[0, 2]) + np.exp(2 * singular[0, 3]) * np.eye(20)
+    with pytest.raises(CholeskyError, match=r"^K: Cholesky factorisation failed .*condition number"):
+        gp_module.cholesky_jitter(K, "K", max_tries=0)
+
+
+def test_learner_retrains_from_the_default_start_when_the_previous_hyperparameters_fail(monkeypatch, tmp_path):
+    # the hyperparameters of the first training are made to fail (NaN likelihood) on every later use, as
+    # if the new data had made them unusable: the second training must warn and start again from the
+    # default hyperparameters, and the run completes
+    poisoned: list[np.ndarray] = []
+    real_train, real_nlml = gp_module.train_gp, gp_module._nlml_single
+
+    def train_and_remember(*args, **kw):
+        result = real_train(*args, **kw)
+        if not poisoned:
+            poisoned.extend(np.array(row) for row in result.log_hyp)
+        return result
+
+    def poisoned_nlml(Xc, y, theta, *args, **kw):
+        f, g = real_nlml(Xc, y, theta, *args, **kw)
+        return (math.nan, g) if any(np.array_equal(theta, p) for p in poisoned) else (f, g)
+
+    monkeypatch.setattr(gp_module, "train_gp", train_and_remember)
+    monkeypatch.setattr(gp_module, "_nlml_single", poisoned_nlml)
+    sc, st_ = short_run()
+    with pytest.warns(RuntimeWarning, match="trial 2: GP training from the previous hyperparameters failed"):
+        result = learn(sc, st_, tmp_path, log=None, plots=False)
+    assert len(result.trials) == 3 and poisoned
+    log_hyp = ckpt.read_checkpoint(tmp_path).log_hyp
+    assert np.all(np.isfinite(log_hyp)) and not any(np.array_equal(row, p) for row in log_hyp for p in poisoned)
+
+
+def test_a_misspelt_fmu_variable_name_is_refused_before_any_trial(tmp_path):
+    sc = get_scenario("pendulum").replace(state=["theta", "omega"], duration_s=1.0)
+    with pytest.raises(ValueError, match=r"state: pendulum.fmu has no variable 'omega'; its variables are"):
+        learn(sc, LearnSettings(trials=1), tmp_path, log=None)
+    assert not ckpt.has_checkpoint(tmp_path)
+
+
 # -- faults: FMU integration failure during a trial ------------------------------------------------------
 
 
