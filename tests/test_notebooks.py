@@ -20,10 +20,10 @@ nbclient = pytest.importorskip("nbclient", reason="the test extra installs nbcli
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 
-# Wall-time budget of one notebook with CI set. The slowest (cart-pole, two learned trials) measured about
-# 60 s on the shared 2-core machine under a load average of 4 to 6; the budget leaves a factor of 4 for a
-# busier machine while still catching a notebook whose CI settings were forgotten (the full settings run for
-# an hour or more).
+# Wall-time budget of one notebook with CI set. Measured on the shared 2-core machine under a load average
+# of about 6: cart-pole 31-39 s, pendubot 30-32 s, third-party FMU 45 s, analysis and export 31-38 s. The
+# budget leaves a factor of 5 over the slowest for a busier machine while still catching a notebook whose
+# CI settings were forgotten (the full settings run for an hour or more).
 BUDGET_S = 240.0
 
 # The figures (relative to PILCO_NOTEBOOK_OUT) each notebook must write: a notebook that ran but drew
@@ -77,15 +77,28 @@ def test_every_notebook_has_its_expected_outputs_listed():
 
 
 @pytest.mark.parametrize("name", notebook_files())
-def test_notebook_is_a_percent_script_without_outputs(name):
+def test_notebook_is_a_percent_script_with_text_and_ci_settings(name):
     text = (NOTEBOOKS / name).read_text()
     assert "format_name: percent" in text.split("# %%", 1)[0], "jupytext header missing"
     nb = jupytext.reads(text, fmt="py:percent")
-    code = [c for c in nb.cells if c.cell_type == "code"]
-    assert code and all(not c.get("outputs") for c in code)
+    assert any(c.cell_type == "code" for c in nb.cells)
     assert any(c.cell_type == "markdown" for c in nb.cells)
     # the loops must shrink under CI: every notebook reads the variable
     assert 'os.environ.get("CI"' in text
+
+
+def test_no_notebook_with_outputs_is_committed():
+    # the percent .py files are the only committed form; an .ipynb (which carries outputs) must not creep in
+    import shutil
+    import subprocess
+
+    git = shutil.which("git")
+    repo = NOTEBOOKS.parent
+    if git is None or not (repo / ".git").exists():
+        pytest.skip("not a git checkout")
+    tracked = subprocess.run([git, "ls-files", "notebooks"], cwd=repo, capture_output=True, text=True, check=True)
+    names = tracked.stdout.split()
+    assert names and not [n for n in names if n.endswith(".ipynb")]
 
 
 def test_python3_kernel_is_installed():
