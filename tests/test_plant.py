@@ -380,6 +380,42 @@ def test_time_event_inside_an_interval_is_handled(thirdparty_fmus):
     np.testing.assert_allclose(traj.states, ref, rtol=0, atol=ME_THIRDPARTY)
 
 
+def test_state_event_at_a_stop_is_located_and_handled(thirdparty_fmus):
+    # The C FMU has a stop at theta = 0.5 rad (event indicator 0.5 - theta) reversing the rate with
+    # restitution 0.8. Reference: DOP853 at 1e-12 with event location, the same reversal.
+    from scipy.integrate import solve_ivp
+
+    model = MODELS["pendulum"]()
+    stop, restitution, dt, steps = 0.5, 0.8, 0.1, 15
+    actions = np.full((steps, 1), 0.5)
+    x0 = np.array([0.0, 3.0])
+
+    def rhs(t, x, u):
+        return model.rhs(x, [u])
+
+    def hit(t, x, u):
+        return stop - x[0]
+
+    hit.terminal, hit.direction = True, -1
+    ref, bounces = [x0], 0
+    for k in range(steps):
+        t, x = k * dt, ref[-1].copy()
+        while True:
+            sol = solve_ivp(rhs, (t, (k + 1) * dt), x, args=(actions[k, 0],), method="DOP853",
+                            rtol=1e-12, atol=1e-12, events=hit)
+            if sol.status != 1:
+                break
+            t, x = sol.t_events[0][0], sol.y_events[0][0].copy()
+            x[1] *= -restitution
+            bounces += 1
+        ref.append(sol.y[:, -1])
+    assert bounces == 2  # the scenario really exercises the event path
+    with pendulum_plant(thirdparty_fmus["me"], parameters={"theta_stop": stop, "restitution": restitution}) as plant:
+        traj = plant.rollout(actions, x0, steps)
+    assert traj.failed is None and np.all(traj.states[:, 0] <= stop + 1e-9)
+    np.testing.assert_allclose(traj.states, np.array(ref), rtol=0, atol=ME_THIRDPARTY)
+
+
 # -- bad input and failures ------------------------------------------------------------------------
 def test_missing_or_corrupt_fmu_raises_clear_errors(tmp_path, thirdparty_fmus, monkeypatch):
     with pytest.raises(FileNotFoundError, match="no FMU file"):
