@@ -316,6 +316,21 @@ def test_policy_search_in_the_learner_never_returns_nan_parameters(monkeypatch, 
     assert all(r.predicted_cost is not None and math.isfinite(r.predicted_cost) for r in result.trials[1:])
 
 
+def test_a_policy_search_that_cannot_start_keeps_the_current_policy(monkeypatch, tmp_path):
+    # NaN everywhere, the start included: minimise refuses to start, the learner keeps the current
+    # (finite) policy for the trial, says why in the record, and goes on
+    import pilco_casadi.learner as learner
+
+    real = learner.minimise
+    monkeypatch.setattr(learner, "minimise", lambda fun, theta0, settings=None, **kw: real(
+        lambda th: (math.nan, fun(th)[1]), theta0, settings, **kw))
+    sc, st_ = short_run()
+    result = learn(sc, st_, tmp_path, log=None, plots=False)
+    assert len(result.trials) == 3
+    assert all(r.search_message.startswith("skipped, the current policy is kept: theta0") for r in result.trials[1:])
+    np.testing.assert_array_equal(result.theta, learner._initial_policy(sc, np.random.default_rng(st_.seed)))
+
+
 # -- faults: GP training --------------------------------------------------------------------------------
 
 
