@@ -514,7 +514,7 @@ def test_integration_failure_inside_the_fmu_raises_and_rollout_records_it(thirdp
 
 
 def test_solver_step_limit_turns_into_simulation_error_not_a_hang(thirdparty_fmus):
-    # Ten internal CVODE steps cannot cover 0.1 s at rtol 1e-10 (it needs about a hundred).
+    # Ten internal CVODE steps cannot cover 0.1 s at rtol 1e-10 (measured: it needs between 40 and 60).
     with pendulum_plant(thirdparty_fmus["me"], max_solver_steps=10) as plant:
         plant.reset([1.0, 0.0])
         with pytest.raises(SimulationError, match="integration from t = 0 s to 0.1 s failed"):
