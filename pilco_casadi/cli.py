@@ -88,7 +88,10 @@ def _cmd_learn(args: argparse.Namespace) -> int:
             if not has_checkpoint(args.resume):
                 raise FileNotFoundError(f"--resume: no checkpoint.json in {args.resume}; give SCENARIO to start a run")
             ck = read_checkpoint(args.resume)
-            scenario = Scenario(**ck.scenario)
+            try:
+                scenario = Scenario(**ck.scenario)
+            except TypeError as exc:  # keys of another version of the scenario format
+                raise ValueError(f"{args.resume}/checkpoint.json: the scenario does not fit this version: {exc}") from exc
             settings = LearnSettings.from_dict(ck.settings)
         else:
             scenario = get_scenario(args.scenario)

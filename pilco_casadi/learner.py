@@ -103,7 +103,7 @@ class LearnSettings:
         -------
         dict
         """
-        return json.loads(json.dumps(asdict(self)))
+        return json.loads(json.dumps(_checkpoint._plain(asdict(self))))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LearnSettings:
