@@ -5,7 +5,7 @@ repeat is one ``rollout`` (FMI reset, start values, 40 zero-order-hold steps wit
 at every sample instant). Recorded: the median and minimum wall time of a trial with a fixed random
 action sequence in [-10, 10] N and with a linear state-feedback policy (a Python callable evaluated at
 every step), the CVODE right-hand-side evaluations per trial, the time to open the plant (unzip,
-load, instantiate), and, per CVODE tolerance, the largest state deviation from CasADi's cvodes at
+load, instantiate) and to reset it (FMI reset, start values, initialisation), and, per CVODE tolerance, the largest state deviation from CasADi's cvodes at
 1e-13 on the same actions. The machine load is written alongside (a shared machine).
 
 Usage::
@@ -85,6 +85,9 @@ def main(argv: list[str] | None = None) -> dict:
         ),
         "tolerances": {},
     }
+    with FMUPlant(path, model.state_names, model.input_names, DT) as plant:
+        plant.reset(x0)
+        results["reset_seconds_median"] = statistics.median(_timed(lambda: plant.reset(x0), 10 * args.repeats))
     for tol in (1e-8, 1e-10, 1e-12):
         with FMUPlant(path, model.state_names, model.input_names, DT, rtol=tol, atol=tol,
                       action_bounds=([-U_MAX], [U_MAX])) as plant:
