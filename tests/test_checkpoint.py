@@ -218,7 +218,7 @@ DRIVER = textwrap.dedent('''
             count[0] += 1
             def slow(theta):
                 mark(f"search {count[0]} running")
-                time.sleep(0.05)
+                time.sleep(0.1)
                 return fun(theta)
             return minimise(slow, theta0, settings, **kw)
 
@@ -234,7 +234,7 @@ DRIVER = textwrap.dedent('''
             return tr
 
         def slow_advance(self, u):
-            time.sleep(0.03)
+            time.sleep(0.05)
             return advance(self, u)
 
         plant.FMUPlant.rollout, plant.FMUPlant._advance = slow_rollout, slow_advance
@@ -308,14 +308,15 @@ def check_resumed_equals_reference(out, reference, killed_in_trial):
 
 @pytest.mark.slow
 def test_run_killed_during_a_policy_search_resumes_to_the_uninterrupted_result(tmp_path, reference):
-    # the second search runs before trial 2; 0.3 s is about 6 of its slowed evaluations
+    # the second search runs before trial 2 and takes about 30 evaluations x 0.1 s; the kill comes after
+    # 0.3 s, which leaves a margin of seconds for a late kill on a loaded machine
     out, _ = run_and_kill(tmp_path, "search", "search 2 running", 0.3)
     check_resumed_equals_reference(out, reference, killed_in_trial=2)
 
 
 @pytest.mark.slow
 def test_run_killed_during_a_trial_resumes_to_the_uninterrupted_result(tmp_path, reference):
-    # trial 2 takes at least 20 steps x 0.03 s = 0.6 s; the kill comes 0.15 s after it started
+    # trial 2 takes at least 20 steps x 0.05 s = 1 s; the kill comes 0.15 s after it started
     out, marker = run_and_kill(tmp_path, "trial", "trial 2 running", 0.15)
     assert marker.read_text() == "trial 2 running"  # killed inside the trial, not after it
     check_resumed_equals_reference(out, reference, killed_in_trial=2)
