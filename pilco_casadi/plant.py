@@ -203,6 +203,9 @@ class FMUPlant:
         State name -> parameter that carries its start value.
     model_description : fmpy.model_description.ModelDescription
         The FMU's model description as read by fmpy.
+    reinstantiations : int
+        How often :meth:`reset` replaced the instance because the FMU's own reset failed (the library
+        stays loaded; a fresh instance gets the parameters and start values as usual).
 
     Raises
     ------
@@ -292,6 +295,7 @@ class FMUPlant:
         self._k = 0
         self._x = np.full(self.n_states, np.nan)
         self._next_event: float | None = None
+        self.reinstantiations = 0
         try:
             self._instantiate()
         except BaseException:
@@ -451,6 +455,23 @@ class FMUPlant:
         self._sv = [v.valueReference for v in self._state_vars]
         self._av = [v.valueReference for v in self._action_vars]
 
+    def _reinstantiate(self, reason: Exception) -> Any:
+        """Replace an instance whose FMI reset failed by a fresh one of the already loaded library."""
+        fmu = self._fmu
+        self._solver = None  # CVODE's memory belongs to the old instance's trajectory
+        self._log_message(1, "pilco_casadi", f"reset failed ({reason}); the FMU is instantiated anew")
+        if self.fmi_version == 2:
+            fmu.fmi2FreeInstance(fmu.component)
+            fmu.component = None
+            fmu.instantiate(callbacks=self._fmi2_callbacks())
+        else:
+            fmu.fmi3FreeInstance(fmu.component)
+            fmu.component = None
+            fmu.instantiate(logMessage=self._fmi3_logger)
+        self.reinstantiations += 1
+        self._ever_initialised = False
+        return fmu
+
     def _fmi2_callbacks(self):
         from fmpy import calloc, free
         from fmpy.fmi2 import (
@@ -562,7 +583,10 @@ class FMUPlant:
         self._ready = False
         try:
             if self._ever_initialised:
-                fmu.reset()  # back to the instantiated state: parameters and start values apply again
+                try:
+                    fmu.reset()  # back to the instantiated state: parameters and start values apply again
+                except Exception as exc:
+                    fmu = self._reinstantiate(exc)
             self._set_by_name(self.parameters)
             direct = {n: x for n, x in zip(self.state_names, x0) if n not in self.state_parameters}
             via_par = {self.state_parameters[n]: x for n, x in zip(self.state_names, x0) if n in self.state_parameters}

@@ -239,6 +239,21 @@ def test_reset_reuses_one_instance_and_reproduces_a_fresh_plant(our_fmus):
             np.testing.assert_array_equal(fresh.rollout(a, s, 20).states, traj.states)
 
 
+def test_failed_fmi_reset_falls_back_to_a_fresh_instance(thirdparty_fmus):
+    actions = np.full((10, 1), 0.7)
+    with pendulum_plant(thirdparty_fmus["me"], parameters={"reset_fails": 1.0}) as plant:
+        first = plant.rollout(actions, [0.4, 0.1], 10)
+        assert plant.reinstantiations == 0
+        second = plant.rollout(actions, [0.4, 0.1], 10)  # fmi2Reset refuses: a new instance is made
+        third = plant.rollout(actions, [-0.2, 0.0], 10)
+        assert plant.reinstantiations == 2
+    with pendulum_plant(thirdparty_fmus["me"]) as fresh:
+        np.testing.assert_array_equal(first.states, fresh.rollout(actions, [0.4, 0.1], 10).states)
+        np.testing.assert_array_equal(third.states, fresh.rollout(actions, [-0.2, 0.0], 10).states)
+        assert fresh.reinstantiations == 0
+    np.testing.assert_array_equal(second.states, first.states)
+
+
 def test_parameters_override_the_fmu_start_values(our_fmus):
     heavy = MODELS["cartpole"](m_pole=0.8, b=0.3)
     rng = np.random.default_rng(5)
