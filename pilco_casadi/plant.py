@@ -76,7 +76,7 @@ class SimulationError(PlantError):
     """The FMU or the integrator failed while advancing the plant."""
 
 
-_FLOAT_TYPES = {"Real", "Float64", "Float32"}
+_FLOAT_TYPES = {"Real", "Float64"}  # FMI 2 Real, FMI 3 Float64 (read and written as double)
 
 
 def _initial_of(var) -> str | None:
