@@ -170,7 +170,7 @@ class FMUPlant:
         For one action, e.g. ``([-10.0], [10.0])``.
     cost : callable, optional
         ``cost(x) -> float`` on a (Dx,) true state; :meth:`rollout` then records the cost of each state.
-    rtol, atol : float, default 1e-10
+    rtol, atol : float, default 1e-12
         Relative and absolute tolerance of CVODE for model-exchange FMUs; ``rtol`` is also passed to
         the FMU as the experiment tolerance.
     state_parameters : mapping of str to str, optional
@@ -238,8 +238,8 @@ class FMUPlant:
         *,
         action_bounds: ArrayLike | None = None,
         cost: Callable[[np.ndarray], float] | None = None,
-        rtol: float = 1e-10,
-        atol: float = 1e-10,
+        rtol: float = 1e-12,
+        atol: float = 1e-12,
         state_parameters: Mapping[str, str] | None = None,
         interface: str = "auto",
         max_solver_steps: int = 20000,

@@ -42,12 +42,12 @@ SCENARIOS = {
 }
 
 # Agreement with cvodes, state-wise absolute (the bound the plant must meet). The plant's CVODE runs at
-# rtol = atol = 1e-12 and the reference at 1e-13; CVODE controls the local error, and the global error
+# its default rtol = atol = 1e-12 and the reference at 1e-13; CVODE controls the local error, and the global error
 # is the accumulated local errors amplified by the flow's sensitivity. Measured on the action sequences
 # below: at most 3e-8 (cart-pole), and below 7e-8 for other seeds (the chaotic double pendulum), so
 # 1e-6 holds with a margin of more than 10 while an error of the hold, the timing or the parameters
-# (>= 1e-3) cannot pass. (At the default 1e-10 the gap grows to 2e-6 for the cart-pole under random
-# 10 N actions: about 8000 internal steps times the local tolerance.)
+# (>= 1e-3) cannot pass. (At 1e-10 the gap grows to 2e-6 for the cart-pole under random 10 N actions:
+# about 8000 internal steps times the local tolerance; hence the default of 1e-12.)
 ACCURACY = 1e-6
 PLANT_TOL = 1e-12
 REF_TOL = 1e-13
@@ -192,7 +192,7 @@ def test_rollout_matches_casadi_cvodes_with_zero_order_hold(name, our_fmus):
     rng = np.random.default_rng(7)
     actions = rng.uniform(-u_max, u_max, size=(steps, model.nu))
     x0 = rng.normal(0.0, 0.1, size=model.nx)
-    with FMUPlant(our_fmus[name], model.state_names, model.input_names, dt, rtol=PLANT_TOL, atol=PLANT_TOL) as plant:
+    with FMUPlant(our_fmus[name], model.state_names, model.input_names, dt) as plant:  # default tolerances
         assert (plant.fmi_version, plant.interface) == (3, "ModelExchange")
         traj = plant.rollout(actions, x0, steps)
     ref = reference_rollout(model, x0, actions, dt)
