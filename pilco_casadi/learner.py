@@ -36,7 +36,7 @@ from . import policy as _policy
 from . import rollout as _rollout
 from .gp import CholeskyError, GPModel, GPSettings
 from .optimize import PolicySearchSettings, minimise
-from .scenarios import Scenario, immediate_cost
+from .scenarios import Scenario, augment_states, immediate_cost
 
 __all__ = ["LearnSettings", "TrialRecord", "LearningResult", "learn", "training_data", "is_solved", "open_plant"]
 
@@ -216,13 +216,6 @@ def open_plant(scenario: Scenario):
     return FMUPlant(path, scenario.state, scenario.action, scenario.dt, scenario.parameters or None,
                     action_bounds=(-scenario.u_max, scenario.u_max),
                     cost=lambda x: float(immediate_cost(scenario, np.asarray(x)[None])[0]))
-
-
-def augment_states(states: np.ndarray, angles: list[int]) -> np.ndarray:
-    """(N, Dx) states -> (N, Dx + 2k) [x, sin x_i, cos x_i for i in angles]."""
-    if not angles:
-        return states
-    return np.hstack([states, np.stack([f(states[:, i]) for i in angles for f in (np.sin, np.cos)], axis=1)])
 
 
 def training_data(scenario: Scenario, trajectories) -> tuple[np.ndarray, np.ndarray]:

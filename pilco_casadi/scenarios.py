@@ -37,7 +37,7 @@ import numpy as np
 from . import cost as _cost
 from ._validation import as_covariance, as_index_list, as_matrix, as_vector
 
-__all__ = ["Scenario", "SCENARIOS", "get_scenario", "load_scenario", "immediate_cost"]
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "load_scenario", "immediate_cost", "augment_states"]
 
 
 @dataclass
@@ -147,6 +147,13 @@ class Scenario:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
 
 
+def augment_states(states: np.ndarray, angles: list[int]) -> np.ndarray:
+    """Deterministic augmentation: (N, Dx) states -> (N, Dx + 2k) [x, sin x_i, cos x_i for i in angles]."""
+    if not angles:
+        return states
+    return np.hstack([states, np.stack([f(states[:, i]) for i in angles for f in (np.sin, np.cos)], axis=1)])
+
+
 def immediate_cost(scenario: Scenario, states: np.ndarray) -> np.ndarray:
     """Saturating cost of deterministic states.
 
@@ -160,9 +167,7 @@ def immediate_cost(scenario: Scenario, states: np.ndarray) -> np.ndarray:
     (N,) array of c = 1 - exp(-(xa - target)^T W (xa - target) / 2), xa the augmented state
     """
     states = as_matrix("states", states, None, scenario.Dx)
-    a = scenario.angles
-    xa = np.hstack([states, np.stack([f(states[:, i]) for i in a for f in (np.sin, np.cos)], axis=1)]) if a else states
-    d = xa - scenario.cost_target
+    d = augment_states(states, scenario.angles) - scenario.cost_target
     return 1.0 - np.exp(-0.5 * np.einsum("ni,ij,nj->n", d, scenario.cost_W, d))
 
 
