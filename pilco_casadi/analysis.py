@@ -296,7 +296,6 @@ class _FmuDerivatives:
         self.plant.close()
 
 
-
 def linearise_fmu(
     path: str | Path,
     state: Sequence[str],
