@@ -253,6 +253,12 @@ display(Image(filename=str(OUT / "policy_on_cosimulation_fmu.png")))
 
 # %% [markdown]
 # ## 7. Success rate over fresh rollouts (10 with CI, 20 without)
+#
+# A single trial is one draw from p(x0). In one full run of this notebook (seed 3, no `CI`) the swing-up
+# was solved from the second learned trial on, yet the last of the ten learned trials started at
+# theta = -0.29 rad (2.9 standard deviations from mu0), swung up the other way and reached the top only in
+# its last half second, so it did not count as solved; 20 of 20 fresh rollouts of the same policy were
+# solved. The success rate, not the last trial, is the measure of the policy.
 
 # %%
 evaluation = success_rate(scenario, policy, np.random.default_rng(SEED + 2), 10 if CI else 20)
