@@ -46,6 +46,8 @@ __all__ = [
     "cache_key",
     "compiled_function",
     "compiled_value_function",
+    "fast_value_function",
+    "pair_sum_functions",
     "padded_size",
     "pad_gp_data",
 ]
@@ -133,13 +135,18 @@ def cache_key(source: str, settings: CompileSettings) -> str:
     return h.hexdigest()
 
 
-def compiled_function(fn: ca.Function, settings: CompileSettings | None = None) -> ca.Function:
+def compiled_function(
+    fn: ca.Function, settings: CompileSettings | None = None, extra_sources: tuple[tuple[str, str], ...] = ()
+) -> ca.Function:
     """The same Function compiled to native code, from the disk cache when it is there.
 
     Parameters
     ----------
     fn : casadi.Function, any Function CasADi can generate C code for
     settings : CompileSettings, optional
+    extra_sources : tuple of (C source, space-separated flags)
+        Further translation units linked into the same library, each compiled with its own flags: the
+        bodies of external Functions ``fn`` calls (e.g. :func:`pair_sum_functions` kernels).
 
     Returns
     -------
@@ -158,31 +165,50 @@ def compiled_function(fn: ca.Function, settings: CompileSettings | None = None) 
     settings.cache_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=settings.cache_dir, prefix=".build_") as tmp:
         src = _generate_source(fn, Path(tmp))
+        text = src.read_text() + "".join(f"\n/* unit: {flags} */\n{code}" for code, flags in extra_sources)
         try:
-            key = cache_key(src.read_text(), settings)
+            key = cache_key(text + "\n" + os.uname().machine, settings)
         except RuntimeError as exc:
             warnings.warn(f"{exc}; using the uncompiled Function", RuntimeWarning, stacklevel=2)
             return fn
         lib = settings.cache_dir / f"{fn.name()}_{key[:24]}.so"
         if not lib.exists():
+            objects = []
+            for k, (code, flags) in enumerate(extra_sources):
+                unit = Path(tmp) / f"unit{k}.c"
+                unit.write_text(code)
+                obj = unit.with_suffix(".o")
+                cmd = [settings.compiler, *flags.split(), "-fPIC", "-c", str(unit), "-o", str(obj)]
+                run = subprocess.run(cmd, capture_output=True, text=True)
+                if run.returncode != 0:
+                    return _fallback(fn, cmd, run.stderr)
+                objects.append(str(obj))
             part = Path(tmp) / lib.name
-            cmd = [settings.compiler, *settings.flags, "-fPIC", "-shared", str(src), "-o", str(part), "-lm"]
+            cmd = [settings.compiler, *settings.flags, "-fPIC", "-shared", str(src), *objects, "-o", str(part), "-lm"]
             run = subprocess.run(cmd, capture_output=True, text=True)
             if run.returncode != 0:
-                warnings.warn(
-                    f"compiling {fn.name()} failed ({' '.join(cmd)}): {run.stderr.strip()[:2000]}; "
-                    "using the uncompiled Function",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-                return fn
+                return _fallback(fn, cmd, run.stderr)
             shutil.move(str(part), str(lib.with_suffix(".so.part")))
             os.replace(lib.with_suffix(".so.part"), lib)
     return ca.external(fn.name(), str(lib))
 
 
+def _fallback(fn: ca.Function, cmd: list[str], stderr: str) -> ca.Function:
+    warnings.warn(
+        f"compiling {fn.name()} failed ({' '.join(cmd)}): {stderr.strip()[:2000]}; using the uncompiled Function",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    return fn
+
+
 def compiled_value_function(structure, settings: CompileSettings | None = None) -> ca.Function:
-    """:func:`pilco_casadi.rollout.value_function` of ``structure``, compiled and cached on disk.
+    """The value function of ``structure`` with fused pair kernels, compiled as a whole and cached on disk.
+
+    :func:`fast_value_function` (the dynamics GP's pair sums in native kernels) is turned into C by
+    CasADi and linked with the kernels into one library, so neither the virtual machine nor Python
+    runs during an evaluation. A new trial with the same structure (e.g. the same padded ``n``) loads
+    the cached library.
 
     Parameters
     ----------
@@ -192,11 +218,53 @@ def compiled_value_function(structure, settings: CompileSettings | None = None) 
     Returns
     -------
     casadi.Function with the inputs and outputs of ``value_function(structure)`` (``J`` (1, 1), ``dJ``
-    (n_theta, 1)).
+    (n_theta, 1)); ``value_function(structure)`` itself when compilation is switched off or fails.
     """
+    settings = CompileSettings() if settings is None else settings
+    fn = fast_value_function(structure, settings)
+    if not settings.active:
+        return fn
     from .rollout import value_function
 
-    return compiled_function(value_function(structure), settings)
+    if fn is value_function(structure):  # the kernels did not compile: compile the MX graph alone
+        return compiled_function(fn, settings)
+    K = structure.Dgp + 2
+    units = tuple(
+        (_pair_source(f"pilco_pair_n{structure.n}_k{K}_g{g}", structure.n, K, bool(g)), " ".join(_PAIR_FLAGS))
+        for g in (0, 1)
+    )
+    return compiled_function(fn, settings, units)
+
+
+def fast_value_function(structure, settings: CompileSettings | None = None) -> ca.Function:
+    """:func:`pilco_casadi.rollout.value_function` with the dynamics GP's output-pair sums in fused native
+    kernels (:func:`pair_sum_functions`); the rest of the graph runs on CasADi's virtual machine.
+
+    Same inputs, outputs and numbers (to rounding: the kernels reassociate sums) as ``value_function``,
+    in O(n) instead of O(n^2) memory per pair. With compilation switched off, or when the compiler fails
+    (a ``RuntimeWarning`` says so), it is ``value_function(structure)`` itself.
+
+    Parameters
+    ----------
+    structure : pilco_casadi.rollout.Structure
+    settings : CompileSettings, optional (cache folder, compiler, switch)
+
+    Returns
+    -------
+    casadi.Function ``(theta, mu0, S0, X, beta, log_hyp, iK, u_max, target, W, b) -> (J, dJ)``
+    """
+    from . import rollout
+
+    settings = CompileSettings() if settings is None else settings
+    if not isinstance(settings, CompileSettings):
+        raise ValueError(f"settings: expected a CompileSettings, got {type(settings).__name__}")
+    if not settings.active:
+        return rollout.value_function(structure)
+    try:
+        return rollout._value_function(structure, str(settings.cache_dir))
+    except RuntimeError as exc:
+        warnings.warn(f"{exc}; using the MX value function", RuntimeWarning, stacklevel=2)
+        return rollout.value_function(structure)
 
 
 def padded_size(n: int, *, ratio: float = 1.25, multiple: int = 8) -> int:
@@ -264,3 +332,197 @@ def pad_gp_data(data: dict[str, ArrayLike], n_pad: int) -> dict[str, np.ndarray]
     for a in range(E):
         iKp[:n, a * n_pad : a * n_pad + n] = iK[:, a * n : (a + 1) * n]
     return {"X": Xp, "beta": bp, "log_hyp": log_hyp.copy(), "iK": iKp}
+
+
+# --------------------------------------------------------------------------------------------------
+# fused pair kernel of the GP moment block
+# --------------------------------------------------------------------------------------------------
+
+_PAIR_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffast-math")
+"""Flags of the pair kernel: its loops over j are independent, so -O3 vectorises them, and -ffast-math
+lets gcc call glibc's vector exp (libmvec, documented error of at most 4 ulp) and reassociate the
+dot products and sums; the kernel sees finite inputs only, and the tests bound the difference from
+the MX graph at 1e-12 relative."""
+
+
+def _pair_source(name: str, n: int, K: int, with_G: bool) -> str:
+    """C source of the external ``name`` (value) and ``adj1_name`` (reverse mode) of the pair sum
+
+    e = sum_ij (u_i v_j - G_ji) exp(L_i . R_j),  L, R (n, K) column-major, u, v (n,), G (n, n).
+
+    G is read by rows (contiguous in j), hence G_ji; for the symmetric iK of a GP that is G_ij.
+    """
+    nin = 5 if with_G else 4
+    g_term = "s -= G[i * N + j] * q[j];" if with_G else ""
+    g_w = " - G[i * N + j]" if with_G else ""
+    g_adj = "for (j = 0; j < N; ++j) aG[i * N + j] = -eb * q[j];" if with_G else ""
+    dense = lambda r, c: f"{{{r}, {c}, 1}}"  # noqa: E731  CasADi's compact dense pattern
+    l_decl = " ".join(f"const double l{k} = L[i + {k} * N];" for k in range(K))
+    dot = " + ".join(f"l{k} * R[j + {k} * N]" for k in range(K))
+    acc_decl = " ".join(f"double a{k} = 0.0;" for k in range(K))
+    acc_upd = " ".join(f"a{k} += g * R[j + {k} * N];" for k in range(K))
+    acc_store = " ".join(f"aL[i + {k} * N] = a{k};" for k in range(K))
+    ar_upd = " ".join(f"aR[j + {k} * N] += g * l{k};" for k in range(K))
+    return f"""/* fused pair sum of the GP moment block: {name} (n = {n}, K = {K}, G: {int(with_G)}) */
+#include <math.h>
+#include <string.h>
+typedef long long int casadi_int;
+#define N {n}
+#define K {K}
+#define EXPORT __attribute__((visibility("default")))
+
+static const casadi_int sp_nk[3] = {{N, K, 1}};
+static const casadi_int sp_n1[3] = {{N, 1, 1}};
+static const casadi_int sp_nn[3] = {{N, N, 1}};
+static const casadi_int sp_11[3] = {{1, 1, 1}};
+static const casadi_int sp_11_empty[4] = {{1, 1, 0, 0}}; /* (1, 1) with no entry */
+
+/* row i: t_j = L_i . R_j, q_j = exp(t_j); the K terms are written out so that one pass over j keeps
+   them in registers */
+static void row_exp(const double* restrict L, const double* restrict R, casadi_int i, double* restrict q) {{
+  casadi_int j;
+  {l_decl}
+  for (j = 0; j < N; ++j) q[j] = {dot};
+  for (j = 0; j < N; ++j) q[j] = exp(q[j]);
+}}
+
+EXPORT casadi_int {name}_n_in(void) {{ return {nin}; }}
+EXPORT casadi_int {name}_n_out(void) {{ return 1; }}
+EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
+  switch (i) {{ case 0: case 1: return sp_nk; case 2: case 3: return sp_n1; case 4: return sp_nn; default: return 0; }}
+}}
+EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{ return i == 0 ? sp_11 : 0; }}
+EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  *sz_arg = {nin}; *sz_res = 1; *sz_iw = 0; *sz_w = N; return 0;
+}}
+EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
+  const double *L = arg[0], *R = arg[1], *u = arg[2], *v = arg[3];
+  {"const double* G = arg[4];" if with_G else ""}
+  double* q = w;
+  double e = 0.0;
+  casadi_int i, j;
+  (void)iw; (void)mem;
+  for (i = 0; i < N; ++i) {{
+    double s = 0.0, sv = 0.0;
+    row_exp(L, R, i, q);
+    for (j = 0; j < N; ++j) {{ sv += v[j] * q[j]; {g_term} }}
+    e += u[i] * sv + s;
+  }}
+  if (res[0]) res[0][0] = e;
+  return 0;
+}}
+
+/* reverse mode: inputs (L, R, u, v[, G], e, adj_e), outputs (adj_L, adj_R, adj_u, adj_v[, adj_G]) */
+EXPORT casadi_int adj1_{name}_n_in(void) {{ return {nin + 2}; }}
+EXPORT casadi_int adj1_{name}_n_out(void) {{ return {nin}; }}
+EXPORT const casadi_int* adj1_{name}_sparsity_in(casadi_int i) {{
+  if (i < {nin}) return {name}_sparsity_in(i);
+  /* the nominal output e is not read: declared structurally empty, CasADi need not compute it */
+  return i == {nin} ? sp_11_empty : (i == {nin + 1} ? sp_11 : 0);
+}}
+EXPORT const casadi_int* adj1_{name}_sparsity_out(casadi_int i) {{ return {name}_sparsity_in(i); }}
+EXPORT int adj1_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  *sz_arg = {nin + 2}; *sz_res = {nin}; *sz_iw = 0; *sz_w = N; return 0;
+}}
+EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
+  const double *L = arg[0], *R = arg[1], *u = arg[2], *v = arg[3];
+  {"const double* G = arg[4];" if with_G else ""}
+  const double eb = arg[{nin + 1}] ? arg[{nin + 1}][0] : 0.0;
+  double *aL = res[0], *aR = res[1], *au = res[2], *av = res[3];
+  {"double* aG = res[4];" if with_G else ""}
+  double* q = w;
+  casadi_int i, j;
+  (void)iw; (void)mem;
+  if (aL) memset(aL, 0, sizeof(double) * N * K);
+  if (aR) memset(aR, 0, sizeof(double) * N * K);
+  if (au) memset(au, 0, sizeof(double) * N);
+  if (av) memset(av, 0, sizeof(double) * N);
+  for (i = 0; i < N; ++i) {{
+    double sv = 0.0;
+    const double ui = u[i];
+    row_exp(L, R, i, q);
+    if (au || av) {{
+      for (j = 0; j < N; ++j) sv += v[j] * q[j];
+      if (au) au[i] = eb * sv;
+      if (av) for (j = 0; j < N; ++j) av[j] += eb * ui * q[j];
+    }}
+    {"if (aG) { " + g_adj + " }" if with_G else ""}
+    /* g_j = adj_e (u_i v_j - G_ji) q_j, then adj_L_i = sum_j g_j R_j and adj_R_j += g_j L_i */
+    {{
+      {l_decl}
+      {acc_decl}
+      for (j = 0; j < N; ++j) {{
+        const double g = eb * (ui * v[j]{g_w}) * q[j];
+        {acc_upd}
+      }}
+      if (aL) {{ {acc_store} }}
+      if (aR) for (j = 0; j < N; ++j) {{
+        const double g = eb * (ui * v[j]{g_w}) * q[j];
+        {ar_upd}
+      }}
+    }}
+  }}
+  return 0;
+}}
+"""
+
+
+def _compile_library(name: str, source: str, flags: tuple[str, ...], settings: CompileSettings) -> Path:
+    """Compile C ``source`` into ``cache_dir/name_<hash>.so`` unless it is cached; returns the path."""
+    s = CompileSettings(enabled=True, cache_dir=settings.cache_dir, compiler=settings.compiler, flags=flags)
+    key = cache_key(source + "\n" + os.uname().machine, s)
+    lib = settings.cache_dir / f"{name}_{key[:24]}.so"
+    if lib.exists():
+        return lib
+    settings.cache_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=settings.cache_dir, prefix=".build_") as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source)
+        part = Path(tmp) / lib.name
+        cmd = [settings.compiler, *flags, "-fPIC", "-shared", str(src), "-o", str(part), "-lm"]
+        run = subprocess.run(cmd, capture_output=True, text=True)
+        if run.returncode != 0:
+            raise RuntimeError(f"compiling {name} failed ({' '.join(cmd)}): {run.stderr.strip()[:2000]}")
+        shutil.move(str(part), str(lib.with_suffix(".so.part")))
+        os.replace(lib.with_suffix(".so.part"), lib)
+    return lib
+
+
+def pair_sum_functions(n: int, K: int, settings: CompileSettings | None = None) -> tuple[ca.Function, ca.Function]:
+    """Native fused kernels of ``sum_ij (u_i v_j - G_ji) exp(L_i . R_j)``, with their reverse mode.
+
+    The GP moment block needs this sum for every output pair (a, b) (``E[f_a f_b] = beta_a^T Q beta_b -
+    tr(iK_a Q)``, ``Q = exp(L R^T)``). Formed with matrix operations it creates, per pair and step, an
+    (n, n) product, its exponential and, in reverse mode, two more (n, n) by (n, K) products; the
+    kernels instead loop over rows i, keep one row of Q (length n) and accumulate everything in the
+    same pass, in O(n) memory. Reverse mode recomputes the row and accumulates the adjoints of L, R,
+    u, v (and of G, which is ``-adj_e Q``).
+
+    Parameters
+    ----------
+    n : int, rows of L and R (GP points)
+    K : int, columns of L and R
+    settings : CompileSettings, optional (cache folder and compiler; the kernel's own flags are
+        ``-O3 -march=native -ffast-math``)
+
+    Returns
+    -------
+    off_diagonal : casadi.Function ``(L (n, K), R (n, K), u (n, 1), v (n, 1)) -> e (1, 1)``, G = 0
+    diagonal : casadi.Function ``(L, R, u, v, G (n, n)) -> e``; G enters transposed (it is read by rows,
+        contiguously), which is G itself for the symmetric ``iK`` blocks of a GP
+
+    Raises
+    ------
+    RuntimeError
+        When the compiler fails (the caller falls back to the MX graph).
+    """
+    settings = CompileSettings() if settings is None else settings
+    for label, value in (("n", n), ("K", K)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{label}: expected a positive integer, got {value!r}")
+    out = []
+    for with_G in (False, True):
+        name = f"pilco_pair_n{int(n)}_k{int(K)}_g{int(with_G)}"
+        lib = _compile_library(name, _pair_source(name, int(n), int(K), with_G), _PAIR_FLAGS, settings)
+        out.append(ca.external(name, str(lib)))
+    return out[0], out[1]

@@ -29,7 +29,7 @@ Hyperparameter layout of the GP block (one row per output a, as in :mod:`pilco_c
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 import casadi as ca
@@ -224,6 +224,26 @@ def gp_moments_function(
     n = _positive_int("n", n)
     D = _positive_int("D", D)
     E = _positive_int("E", E)
+    return _gp_moments_graph(n, D, E, bool(model_uncertainty), name, None)
+
+
+def _pair_sum_mx(left: ca.MX, right: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
+    """sum_ij (u_i v_j - G_ij) exp(left_i . right_j) with the (n, n) matrix Q = exp(left right^T) formed."""
+    Q = ca.exp(ca.mtimes(left, right.T))  # (n, n)
+    e = ca.mtimes(u.T, ca.mtimes(Q, v))
+    if G is not None:
+        e = e - ca.sum1(ca.sum2(G * Q))
+    return e
+
+
+def _gp_moments_graph(
+    n: int, D: int, E: int, model_uncertainty: bool, name: str, pair_sum: Callable[..., ca.MX] | None
+) -> ca.Function:
+    """The graph of :func:`gp_moments_function`; ``pair_sum(left, right, u, v, G)`` (None: formed with
+    MX matrix operations) computes ``sum_ij (u_i v_j - G_ij) exp(left_i . right_j)`` for each output
+    pair, ``G`` being None off the diagonal. A fused native kernel can be passed instead (see
+    :func:`pilco_casadi.compiled.pair_sum_functions`); it must give the same sum."""
+    pair_sum = _pair_sum_mx if pair_sum is None else pair_sum
     m = ca.MX.sym("m", D, 1)
     s = ca.MX.sym("s", D, D)
     X = ca.MX.sym("X", n, D)
@@ -275,12 +295,11 @@ def gp_moments_function(
             # log Q_ij = ca_i + cb_j + ZaW_i . Zb_j as one product with two extra inner columns
             left = ca.horzcat(ZaW, ca_col, ones)
             right = ca.horzcat(Zb, ones, cb_col)
-            logQ = ca.mtimes(left, right.T)
-            Q = ca.exp(logQ)  # (n, n)
-            Eab = ca.mtimes(beta[:, a].T, ca.mtimes(Q, beta[:, b]))
-            if a == b and model_uncertainty:
-                iKa = iK[:, a * n : (a + 1) * n]
-                Eab = Eab + ca.exp(log_alpha2[a]) - ca.sum1(ca.sum2(iKa * Q))
+            # E[f_a f_b] = beta_a^T Q beta_b (- tr(iK_a Q) on the diagonal), Q = exp(left right^T)
+            iKa = iK[:, a * n : (a + 1) * n] if a == b and model_uncertainty else None
+            Eab = pair_sum(left, right, beta[:, a], beta[:, b], iKa)
+            if iKa is not None:
+                Eab = Eab + ca.exp(log_alpha2[a])
             Sab = Eab - M[a] * M[b]
             S_rows[a][b] = Sab
             S_rows[b][a] = Sab

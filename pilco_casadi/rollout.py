@@ -117,9 +117,12 @@ def _policy_beta(st: Structure, centres: ca.MX, targets: ca.MX, log_ell: ca.MX) 
 
 def _step_expressions(
     st: Structure, m: ca.MX, s: ca.MX, gp_data: dict[str, ca.MX], centres: ca.MX, pbeta: ca.MX, log_ell: ca.MX,
-    u_max: ca.MX,
+    u_max: ca.MX, gp_block: ca.Function | None = None,
 ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
     """One PILCO step on symbolic arguments, every block inlined; the policy's ``pbeta`` is given.
+
+    ``gp_block`` is the dynamics GP's moment Function (default: ``moments.gp_moments_function``; see
+    :func:`_gp_block` for the one with fused native pair kernels).
 
     Returns (m_next (Dx, 1), s_next (Dx, Dx), u_mean (U, 1), u_cov (U, U)), the quantities of
     :func:`step_function` (same operations in the same order, so the same numbers).
@@ -147,7 +150,9 @@ def _step_expressions(
     sz = 0.5 * (sz + sz.T)
 
     gi = gp_input_index(st)
-    gp = _inline(_moments._cached_gp_moments(st.n, st.Dgp, Dx, True), m=mz[gi], s=sz[gi, gi], **gp_data)
+    if gp_block is None:
+        gp_block = _moments._cached_gp_moments(st.n, st.Dgp, Dx, True)
+    gp = _inline(gp_block, m=mz[gi], s=sz[gi, gi], **gp_data)
     c_x_d = ca.mtimes(sz[:Dx, gi], gp["V"])  # cov[x, Delta]; x is the head of xa
     m_next = m + gp["M"]
     s_next = s + gp["S"] + c_x_d + c_x_d.T
@@ -194,7 +199,25 @@ def step_function(structure: Structure) -> ca.Function:
 
 
 @functools.lru_cache(maxsize=32)
-def _step_core_function(structure: Structure) -> ca.Function:
+def _gp_block(structure: Structure, fused_dir: str | None) -> ca.Function | None:
+    """The dynamics GP moment block: None (the MX graph of ``moments.gp_moments_function``) when
+    ``fused_dir`` is None, else the same block whose output-pair sums run in the native kernels of
+    :func:`pilco_casadi.compiled.pair_sum_functions`, compiled into (and cached in) ``fused_dir``."""
+    if fused_dir is None:
+        return None
+    from .compiled import CompileSettings, pair_sum_functions
+
+    st = structure
+    off, diag = pair_sum_functions(st.n, st.Dgp + 2, CompileSettings(cache_dir=fused_dir))
+
+    def pair_sum(left: ca.MX, right: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
+        return off(left, right, u, v) if G is None else diag(left, right, u, v, G)
+
+    return _moments._gp_moments_graph(st.n, st.Dgp, st.Dx, True, "gp_moments_fused", pair_sum)
+
+
+@functools.lru_cache(maxsize=32)
+def _step_core_function(structure: Structure, fused_dir: str | None = None) -> ca.Function:
     """The step with the policy's beta as an input: (m, s, X, beta, log_hyp, iK, centres, pbeta, log_ell,
     u_max) -> (m_next, s_next, u_mean, u_cov). The horizon solves pbeta once and calls this T times."""
     st = structure
@@ -202,7 +225,7 @@ def _step_core_function(structure: Structure) -> ca.Function:
     gp = _gp_symbols(st)
     centres, pbeta = _sym("centres", st.nc, st.Dpi), _sym("pbeta", st.nc, st.U)
     log_ell, u_max = _sym("log_ell", st.U, st.Dpi), _sym("u_max", st.U)
-    outs = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max)
+    outs = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max, _gp_block(st, fused_dir))
     return ca.Function(
         "pilco_step_core",
         [m, s, *gp.values(), centres, pbeta, log_ell, u_max],
@@ -223,7 +246,7 @@ def _split_state_policy(st: Structure, z: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, c
 
 
 @functools.lru_cache(maxsize=32)
-def _step_vjp_function(structure: Structure) -> ca.Function:
+def _step_vjp_function(structure: Structure, fused_dir: str | None = None) -> ca.Function:
     """Reverse-mode product of one step: the adjoints of (m, s, centres, pbeta, log_ell) given those of
     (m_next, s_next).
 
@@ -239,7 +262,7 @@ def _step_vjp_function(structure: Structure) -> ca.Function:
     gp = _gp_symbols(st)
     u_max = _sym("u_max", st.U)
     adj_m, adj_s = _sym("adj_m", st.Dx), _sym("adj_s", st.Dx, st.Dx)
-    m_next, s_next, _, _ = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max)
+    m_next, s_next, _, _ = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max, _gp_block(st, fused_dir))
     adj_z = ca.jtimes(ca.vertcat(m_next, ca.vec(s_next)), z, ca.vertcat(adj_m, ca.vec(adj_s)), True)
     return ca.Function(
         "pilco_step_vjp",
@@ -363,9 +386,16 @@ def value_function(structure: Structure) -> ca.Function:
     policy's beta solve is differentiated once at the end. Each backward call recomputes its step's
     forward pass (checkpointing: memory of one step, not of T), and no adjoint of the GP data is formed.
     """
+    return _value_function(structure, None)
+
+
+@functools.lru_cache(maxsize=16)
+def _value_function(structure: Structure, fused_dir: str | None) -> ca.Function:
+    """:func:`value_function`, with the dynamics GP's pair sums in native kernels when ``fused_dir`` is
+    given (see :func:`_gp_block`)."""
     st = structure
-    step = _step_core_function(st)
-    vjp = _step_vjp_function(st)
+    step = _step_core_function(st, fused_dir)
+    vjp = _step_vjp_function(st, fused_dir)
     cost = _state_cost_function(st.Dx, st.angles)
     stage_grad = _stage_gradient_function(st.Dx, st.angles)
     shape = _policy.RBFPolicyShape(st.Dpi, st.U, st.nc)

@@ -190,3 +190,51 @@ def test_bad_compile_settings_name_the_argument():
         CompileSettings(enabled=1)
     with pytest.raises(ValueError, match="fn: expected a casadi.Function"):
         compiled_function(lambda x: x)
+
+
+@pytest.mark.parametrize("with_G", [False, True])
+def test_pair_kernel_value_and_every_adjoint_equal_the_mx_graph(tmp_path, with_G):
+    from pilco_casadi.compiled import pair_sum_functions
+    from pilco_casadi.moments import _pair_sum_mx
+
+    n, K = 13, 8
+    off, diag = pair_sum_functions(n, K, CompileSettings(cache_dir=tmp_path))
+    rng = np.random.default_rng(9)
+    vals = dict(L=0.4 * rng.normal(size=(n, K)), R=0.4 * rng.normal(size=(n, K)), u=rng.normal(size=(n, 1)),
+                v=rng.normal(size=(n, 1)))
+    G = rng.normal(size=(n, n))
+    vals["G"] = G  # not symmetric here, so that the test sees which entry multiplies which term
+    sym = {k: ca.MX.sym(k, *np.shape(v)) for k, v in vals.items()}
+    args = [sym["L"], sym["R"], sym["u"], sym["v"]] + ([sym["G"]] if with_G else [])
+    e_k = (diag if with_G else off)(*args)
+    # the kernel reads G by rows, i.e. sums (u_i v_j - G_ji) q_ij: the same value for the symmetric iK of
+    # a GP, and the gradient with respect to G is that of G^T in the MX formula
+    e_m = _pair_sum_mx(sym["L"], sym["R"], sym["u"], sym["v"], sym["G"].T if with_G else None)
+    wrt = ca.vertcat(*[ca.vec(a) for a in args])
+    F = ca.Function("pair_check", args, [e_k, e_m, ca.gradient(e_k, wrt), ca.gradient(e_m, wrt)])
+    ek, em, gk, gm = (np.asarray(x) for x in F(*[vals[k] for k in ("L", "R", "u", "v", "G")[: len(args)]]))
+    # the kernel reassociates sums of n^2 = 169 terms and uses a vector exp (<= 4 ulp): a few hundred
+    # eps of the largest term, i.e. 1e-13 relative here
+    assert ek.item() == pytest.approx(em.item(), rel=1e-13)
+    np.testing.assert_allclose(gk, gm, rtol=1e-12, atol=1e-13 * np.abs(gm).max())
+
+
+def test_fast_and_compiled_value_functions_equal_the_virtual_machine(tmp_path):
+    from pilco_casadi.compiled import compiled_value_function, fast_value_function
+
+    st = structure(14, 3, 4)
+    fixed, theta = problem(14, 3, seed=6)
+    ref = R.value_function(st)(theta=theta, b=-0.1, **fixed)
+    settings = CompileSettings(cache_dir=tmp_path, flags=("-O0",))
+    fast = fast_value_function(st, settings)
+    assert fast is not R.value_function(st)
+    native = compiled_value_function(st, settings)
+    assert native.name_in() == R.value_function(st).name_in()
+    for f in (fast, native):
+        out = f(theta=theta, b=-0.1, **fixed)
+        # only the kernels' summation order and vector exp differ from the MX graph (see the kernel
+        # test): 1e-11 relative to the largest gradient entry after 4 steps of chained blocks
+        assert float(out["J"]) == pytest.approx(float(ref["J"]), rel=1e-12)
+        g, gr = np.asarray(out["dJ"]), np.asarray(ref["dJ"])
+        np.testing.assert_allclose(g, gr, rtol=1e-10, atol=1e-11 * np.abs(gr).max())
+    assert fast_value_function(st, CompileSettings(enabled=False)) is R.value_function(st)
