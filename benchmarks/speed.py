@@ -13,8 +13,11 @@ Configurations:
   T step calls, policy beta solved in every step), loaded from git;
 - ``new``: the current ``value_function`` (explicit adjoint sweep, policy beta once) on CasADi's
   virtual machine;
-- ``compiled``: the current ``value_function`` through ``compiled.compiled_function`` (C code, gcc
-  ``-O2``, cached on disk: the compile time is measured on an empty cache folder).
+- ``fast``: ``compiled.fast_value_function``: the same graph with the GP block's output-pair sums in
+  fused native kernels, the rest on the virtual machine;
+- ``compiled``: ``compiled.compiled_value_function``: CasADi's C code of the ``fast`` graph linked with
+  the kernels (gcc ``-O2``, kernels ``-O3 -march=native -ffast-math``) into one library. Its compile
+  time is measured on an empty cache folder (a later trial of the same structure loads the library).
 
 Each case runs in its own Python process (one OpenBLAS thread), so that its peak resident memory
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, the whole process: interpreter, CasADi and the graph)
@@ -108,12 +111,13 @@ def run_case(case: dict) -> dict:
     f = mod.value_function(st)
     build = time.perf_counter() - t0
     compile_s = None
-    if case["config"] == "compiled":
-        from pilco_casadi.compiled import CompileSettings, compiled_function
+    if case["config"] in ("fast", "compiled"):
+        from pilco_casadi.compiled import CompileSettings, compiled_value_function, fast_value_function
 
+        build_fn = fast_value_function if case["config"] == "fast" else compiled_value_function
         with tempfile.TemporaryDirectory() as cache:
             t0 = time.perf_counter()
-            f = compiled_function(f, CompileSettings(cache_dir=Path(cache)))
+            f = build_fn(st, CompileSettings(cache_dir=Path(cache)))
             compile_s = time.perf_counter() - t0
             out = _time(f, theta, fixed, case["repeats"])
     else:
@@ -142,18 +146,21 @@ def default_cases(quick: bool) -> list[dict]:
     sizes = [40, 100, 200, 400, 800] if not quick else [40, 100]
     for nc in (10, 50):
         for n in sizes:
-            reps = 5 if n <= 200 else 2
-            cases.append(dict(structure="cartpole", n=n, nc=nc, config="new", repeats=reps))
+            reps = 5 if n <= 200 else 3
+            cases.append(dict(structure="cartpole", n=n, nc=nc, config="compiled", repeats=reps))
+            if n <= 400:
+                cases.append(dict(structure="cartpole", n=n, nc=nc, config="new", repeats=reps))
             # the old graph takes 41 s to build and 5 s of CPU per evaluation at n = 400: measured up
             # to n = 400 with 10 centres and n = 200 with 50, to keep the default run near ten minutes
             if n <= (400 if nc == 10 else 200):
                 cases.append(dict(structure="cartpole", n=n, nc=nc, config="old", repeats=reps if n < 400 else 1))
-    cases.append(dict(structure="cartpole", n=40, nc=10, config="compiled", repeats=5))
+            if nc == 10 and n in (40, 400):
+                cases.append(dict(structure="cartpole", n=n, nc=nc, config="fast", repeats=reps))
     if not quick:
-        cases.append(dict(structure="cartpole", n=400, nc=10, config="compiled", repeats=2))
+        cases.append(dict(structure="pendubot", n=400, nc=100, config="compiled", repeats=3))
         cases.append(dict(structure="pendubot", n=400, nc=100, config="new", repeats=2))
+        cases.append(dict(structure="pendubot", n=1200, nc=100, config="compiled", sparse=300, repeats=3))
         cases.append(dict(structure="pendubot", n=1200, nc=100, config="new", sparse=300, repeats=2))
-        cases.append(dict(structure="pendubot", n=1200, nc=100, config="compiled", sparse=300, repeats=2))
     return cases
 
 
@@ -187,14 +194,13 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(shown), flush=True)
     ratios = []
     for new in results:
-        if new.get("config") != "new" or "cpu_s" not in new:
+        if new.get("config") == "old" or "cpu_s" not in new:
             continue
         for old in results:
             if old.get("config") == "old" and "cpu_s" in old and all(
                     old.get(k) == new.get(k) for k in ("structure", "n", "nc", "sparse")):
-                ratios.append(dict(structure=new["structure"], n=new["n"], nc=new["nc"],
-                                   cpu_speedup=old["cpu_s"] / new["cpu_s"], wall_speedup=old["wall_s"] / new["wall_s"],
-                                   build_speedup=old["build_s"] / new["build_s"]))
+                ratios.append(dict(structure=new["structure"], n=new["n"], nc=new["nc"], config=new["config"],
+                                   cpu_speedup=old["cpu_s"] / new["cpu_s"], wall_speedup=old["wall_s"] / new["wall_s"]))
     import casadi
 
     report = dict(

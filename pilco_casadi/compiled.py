@@ -1,17 +1,25 @@
 """Compiled value-and-gradient Functions and padded GP data, so policy searches reuse built graphs.
 
-Two independent tools:
+Three tools:
+
+Fused pair kernels
+    The GP moment block needs, for every output pair and every step, ``sum_ij (u_i v_j - G_ji)
+    exp(a_i + c_j + L_i . R_j)`` over the n GP points. :func:`pair_sum_functions` generates C for that sum and for
+    its reverse mode, compiles it and loads it with ``casadi.external`` (CasADi finds the reverse mode
+    by the name ``adj1_<name>``); the loops keep one row of the (n, n) matrix at a time.
+    :func:`fast_value_function` is the value function with these kernels inside.
 
 Code generation cache
     :func:`compiled_function` writes the C code of a ``casadi.Function`` (``casadi.CodeGenerator``),
-    compiles it with the system C compiler into a shared library and loads it with
-    ``casadi.external``. Libraries are cached on disk under a SHA-256 hash of the generated source,
-    the compiler command and the compiler's version; the source names the CasADi version and every
-    shape, so a new trial with the same structure loads the library in milliseconds instead of
-    compiling again, and any change of structure, code or compiler gives a new file. A library is
-    written to a temporary name and renamed into place, so concurrent processes never load a partial
-    file. :class:`CompileSettings` holds the switch (``enabled``; also the environment variable
-    ``PILCO_CASADI_NO_COMPILE=1``), the cache folder and the flags.
+    compiles it with the system C compiler (with further translation units such as the kernels) into
+    a shared library and loads it with ``casadi.external``. Libraries are cached on disk under a
+    SHA-256 hash of the generated source, the compiler command, the compiler's version and the machine
+    type; the source names the CasADi version and every shape, so a new trial with the same structure
+    loads the library in milliseconds instead of compiling again, and any change of structure, code
+    or compiler gives a new file. A library is written to a temporary name and renamed into place, so
+    concurrent processes never load a partial file. :class:`CompileSettings` holds the switch
+    (``enabled``; also the environment variable ``PILCO_CASADI_NO_COMPILE=1``), the cache folder and
+    the flags. :func:`compiled_value_function` compiles the kernel value function as a whole.
 
 Padding to size buckets
     The horizon graph is fixed by ``n``, the number of GP points, which grows by T points per trial.
@@ -34,12 +42,16 @@ import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_matrix
+
+if TYPE_CHECKING:
+    from .rollout import Structure
 
 __all__ = [
     "CompileSettings",
@@ -202,7 +214,7 @@ def _fallback(fn: ca.Function, cmd: list[str], stderr: str) -> ca.Function:
     return fn
 
 
-def compiled_value_function(structure, settings: CompileSettings | None = None) -> ca.Function:
+def compiled_value_function(structure: Structure, settings: CompileSettings | None = None) -> ca.Function:
     """The value function of ``structure`` with fused pair kernels, compiled as a whole and cached on disk.
 
     :func:`fast_value_function` (the dynamics GP's pair sums in native kernels) is turned into C by
@@ -228,15 +240,15 @@ def compiled_value_function(structure, settings: CompileSettings | None = None) 
 
     if fn is value_function(structure):  # the kernels did not compile: compile the MX graph alone
         return compiled_function(fn, settings)
-    K = structure.Dgp + 2
+    K = structure.Dgp
     units = tuple(
-        (_pair_source(f"pilco_pair_n{structure.n}_k{K}_g{g}", structure.n, K, bool(g)), " ".join(_PAIR_FLAGS))
+        (_pair_source(_pair_name(structure.n, K, bool(g)), structure.n, K, bool(g)), " ".join(_PAIR_FLAGS))
         for g in (0, 1)
     )
     return compiled_function(fn, settings, units)
 
 
-def fast_value_function(structure, settings: CompileSettings | None = None) -> ca.Function:
+def fast_value_function(structure: Structure, settings: CompileSettings | None = None) -> ca.Function:
     """:func:`pilco_casadi.rollout.value_function` with the dynamics GP's output-pair sums in fused native
     kernels (:func:`pair_sum_functions`); the rest of the graph runs on CasADi's virtual machine.
 
@@ -348,20 +360,19 @@ the MX graph at 1e-12 relative."""
 def _pair_source(name: str, n: int, K: int, with_G: bool) -> str:
     """C source of the external ``name`` (value) and ``adj1_name`` (reverse mode) of the pair sum
 
-    e = sum_ij (u_i v_j - G_ji) exp(L_i . R_j),  L, R (n, K) column-major, u, v (n,), G (n, n).
+    e = sum_ij (u_i v_j - G_ji) exp(a_i + c_j + L_i . R_j),
+    L, R (n, K) column-major, a, c, u, v (n,), G (n, n).
 
     G is read by rows (contiguous in j), hence G_ji; for the symmetric iK of a GP that is G_ij.
     """
-    nin = 5 if with_G else 4
-    g_term = "s -= G[i * N + j] * q[j];" if with_G else ""
-    g_w = " - G[i * N + j]" if with_G else ""
-    g_adj = "for (j = 0; j < N; ++j) aG[i * N + j] = -eb * q[j];" if with_G else ""
+    nin = 7 if with_G else 6
+    gw = " - G[i * N + j]" if with_G else ""
     dense = lambda r, c: f"{{{r}, {c}, 1}}"  # noqa: E731  CasADi's compact dense pattern
     l_decl = " ".join(f"const double l{k} = L[i + {k} * N];" for k in range(K))
-    dot = " + ".join(f"l{k} * R[j + {k} * N]" for k in range(K))
-    acc_decl = " ".join(f"double a{k} = 0.0;" for k in range(K))
-    acc_upd = " ".join(f"a{k} += g * R[j + {k} * N];" for k in range(K))
-    acc_store = " ".join(f"aL[i + {k} * N] = a{k};" for k in range(K))
+    dot = " + ".join([f"l{k} * R[j + {k} * N]" for k in range(K)])
+    acc_decl = " ".join(f"double s{k} = 0.0;" for k in range(K))
+    acc_upd = " ".join(f"s{k} += g * R[j + {k} * N];" for k in range(K))
+    acc_store = " ".join(f"aL[i + {k} * N] += s{k};" for k in range(K))
     ar_upd = " ".join(f"aR[j + {k} * N] += g * l{k};" for k in range(K))
     return f"""/* fused pair sum of the GP moment block: {name} (n = {n}, K = {K}, G: {int(with_G)}) */
 #include <math.h>
@@ -369,6 +380,7 @@ def _pair_source(name: str, n: int, K: int, with_G: bool) -> str:
 typedef long long int casadi_int;
 #define N {n}
 #define K {K}
+#define TB 128
 #define EXPORT __attribute__((visibility("default")))
 
 static const casadi_int sp_nk[3] = {{N, K, 1}};
@@ -377,42 +389,49 @@ static const casadi_int sp_nn[3] = {{N, N, 1}};
 static const casadi_int sp_11[3] = {{1, 1, 1}};
 static const casadi_int sp_11_empty[4] = {{1, 1, 0, 0}}; /* (1, 1) with no entry */
 
-/* row i: t_j = L_i . R_j, q_j = exp(t_j); the K terms are written out so that one pass over j keeps
+/* row i: q_j = exp(a_i + c_j + L_i . R_j); the K terms are written out so that one pass over j keeps
    them in registers */
-static void row_exp(const double* restrict L, const double* restrict R, casadi_int i, double* restrict q) {{
+static void row_exp(const double* restrict L, const double* restrict R, const double* restrict a,
+                    const double* restrict c, casadi_int i, double* restrict q, casadi_int j0, casadi_int j1) {{
   casadi_int j;
+  const double ai = a[i];
   {l_decl}
-  for (j = 0; j < N; ++j) q[j] = {dot};
-  for (j = 0; j < N; ++j) q[j] = exp(q[j]);
+  for (j = j0; j < j1; ++j) q[j] = ai + c[j] + {dot};
+  for (j = j0; j < j1; ++j) q[j] = exp(q[j]);
 }}
 
 EXPORT casadi_int {name}_n_in(void) {{ return {nin}; }}
 EXPORT casadi_int {name}_n_out(void) {{ return 1; }}
 EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
-  switch (i) {{ case 0: case 1: return sp_nk; case 2: case 3: return sp_n1; case 4: return sp_nn; default: return 0; }}
+  switch (i) {{ case 0: case 1: return sp_nk; case 2: case 3: case 4: case 5: return sp_n1;
+               case 6: return {"sp_nn" if with_G else "0"}; default: return 0; }}
 }}
 EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{ return i == 0 ? sp_11 : 0; }}
 EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
   *sz_arg = {nin}; *sz_res = 1; *sz_iw = 0; *sz_w = N; return 0;
 }}
 EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
-  const double *L = arg[0], *R = arg[1], *u = arg[2], *v = arg[3];
-  {"const double* G = arg[4];" if with_G else ""}
+  const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
+  {"const double* G = arg[6];" if with_G else ""}
   double* q = w;
   double e = 0.0;
   casadi_int i, j;
   (void)iw; (void)mem;
   for (i = 0; i < N; ++i) {{
-    double s = 0.0, sv = 0.0;
-    row_exp(L, R, i, q);
-    for (j = 0; j < N; ++j) {{ sv += v[j] * q[j]; {g_term} }}
-    e += u[i] * sv + s;
+    double s = 0.0;
+    const double ui = u[i];
+    row_exp(L, R, a, c, i, q, 0, N);
+    for (j = 0; j < N; ++j) s += (ui * v[j]{gw}) * q[j];
+    e += s;
   }}
   if (res[0]) res[0][0] = e;
   return 0;
 }}
 
-/* reverse mode: inputs (L, R, u, v[, G], e, adj_e), outputs (adj_L, adj_R, adj_u, adj_v[, adj_G]) */
+/* reverse mode: inputs (L, R, a, c, u, v[, G], e, adj_e), outputs (adj_L, adj_R, adj_a, adj_c, adj_u,
+   adj_v[, adj_G]); with g_ij = adj_e (u_i v_j - G_ji) q_ij: adj_L_i = sum_j g_ij R_j, adj_R_j = sum_i
+   g_ij L_i, adj_a_i = sum_j g_ij, adj_c_j = sum_i g_ij, adj_u_i = adj_e sum_j v_j q_ij, adj_v_j = adj_e
+   sum_i u_i q_ij, adj_G_ji = -adj_e q_ij */
 EXPORT casadi_int adj1_{name}_n_in(void) {{ return {nin + 2}; }}
 EXPORT casadi_int adj1_{name}_n_out(void) {{ return {nin}; }}
 EXPORT const casadi_int* adj1_{name}_sparsity_in(casadi_int i) {{
@@ -425,41 +444,50 @@ EXPORT int adj1_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* 
   *sz_arg = {nin + 2}; *sz_res = {nin}; *sz_iw = 0; *sz_w = N; return 0;
 }}
 EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
-  const double *L = arg[0], *R = arg[1], *u = arg[2], *v = arg[3];
-  {"const double* G = arg[4];" if with_G else ""}
+  const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
+  {"const double* G = arg[6];" if with_G else ""}
   const double eb = arg[{nin + 1}] ? arg[{nin + 1}][0] : 0.0;
-  double *aL = res[0], *aR = res[1], *au = res[2], *av = res[3];
-  {"double* aG = res[4];" if with_G else ""}
+  double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
+  {"double* aG = res[6];" if with_G else ""}
   double* q = w;
-  casadi_int i, j;
+  casadi_int i, j, j0;
   (void)iw; (void)mem;
   if (aL) memset(aL, 0, sizeof(double) * N * K);
   if (aR) memset(aR, 0, sizeof(double) * N * K);
+  if (aa) memset(aa, 0, sizeof(double) * N);
+  if (ac) memset(ac, 0, sizeof(double) * N);
   if (au) memset(au, 0, sizeof(double) * N);
   if (av) memset(av, 0, sizeof(double) * N);
-  for (i = 0; i < N; ++i) {{
-    double sv = 0.0;
+  /* the au, av and aG adjoints (of data, in the GP block) are formed row by row when asked for */
+  if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
     const double ui = u[i];
-    row_exp(L, R, i, q);
-    if (au || av) {{
-      for (j = 0; j < N; ++j) sv += v[j] * q[j];
-      if (au) au[i] = eb * sv;
-      if (av) for (j = 0; j < N; ++j) av[j] += eb * ui * q[j];
-    }}
-    {"if (aG) { " + g_adj + " }" if with_G else ""}
-    /* g_j = adj_e (u_i v_j - G_ji) q_j, then adj_L_i = sum_j g_j R_j and adj_R_j += g_j L_i */
-    {{
+    row_exp(L, R, a, c, i, q, 0, N);
+    if (au) {{ double sv = 0.0; for (j = 0; j < N; ++j) sv += v[j] * q[j]; au[i] = eb * sv; }}
+    if (av) for (j = 0; j < N; ++j) av[j] += eb * ui * q[j];
+    {"if (aG) for (j = 0; j < N; ++j) aG[i * N + j] = -eb * q[j];" if with_G else ""}
+  }}
+  /* columns in tiles of TB, so that the tiles of R and adj_R stay in the first-level cache while every
+     row i passes over them */
+  for (j0 = 0; j0 < N; j0 += TB) {{
+    const casadi_int j1 = j0 + TB < N ? j0 + TB : N;
+    for (i = 0; i < N; ++i) {{
+      const double ui = u[i];
       {l_decl}
       {acc_decl}
-      for (j = 0; j < N; ++j) {{
-        const double g = eb * (ui * v[j]{g_w}) * q[j];
-        {acc_upd}
+      double sa = 0.0;
+      row_exp(L, R, a, c, i, q, j0, j1);
+      {{ /* two passes over the tile: gcc vectorises each (a single fused pass was not) */
+        for (j = j0; j < j1; ++j) {{
+          const double g = eb * (ui * v[j]{gw}) * q[j];
+          {acc_upd}
+          sa += g;
+          q[j] = g;
+        }}
+        if (aR) for (j = j0; j < j1; ++j) {{ const double g = q[j]; {ar_upd} }}
+        if (ac) for (j = j0; j < j1; ++j) ac[j] += q[j];
       }}
       if (aL) {{ {acc_store} }}
-      if (aR) for (j = 0; j < N; ++j) {{
-        const double g = eb * (ui * v[j]{g_w}) * q[j];
-        {ar_upd}
-      }}
+      if (aa) aa[i] += sa;
     }}
   }}
   return 0;
@@ -488,28 +516,33 @@ def _compile_library(name: str, source: str, flags: tuple[str, ...], settings: C
     return lib
 
 
+def _pair_name(n: int, K: int, with_G: bool) -> str:
+    return f"pilco_pair6_n{n}_k{K}_g{int(with_G)}"
+
+
 def pair_sum_functions(n: int, K: int, settings: CompileSettings | None = None) -> tuple[ca.Function, ca.Function]:
-    """Native fused kernels of ``sum_ij (u_i v_j - G_ji) exp(L_i . R_j)``, with their reverse mode.
+    """Native fused kernels of ``sum_ij (u_i v_j - G_ji) exp(a_i + c_j + L_i . R_j)``, with reverse mode.
 
     The GP moment block needs this sum for every output pair (a, b) (``E[f_a f_b] = beta_a^T Q beta_b -
-    tr(iK_a Q)``, ``Q = exp(L R^T)``). Formed with matrix operations it creates, per pair and step, an
-    (n, n) product, its exponential and, in reverse mode, two more (n, n) by (n, K) products; the
-    kernels instead loop over rows i, keep one row of Q (length n) and accumulate everything in the
-    same pass, in O(n) memory. Reverse mode recomputes the row and accumulates the adjoints of L, R,
-    u, v (and of G, which is ``-adj_e Q``).
+    tr(iK_a Q)``, ``log Q_ij = a_i + c_j + L_i . R_j``). Formed with matrix operations it creates, per
+    pair and step, an (n, n) product, its exponential and, in reverse mode, two more (n, n) by (n, K)
+    products; the kernels instead loop over rows i, keep one row of Q (length n) and accumulate
+    everything in the same pass, in O(n) memory. Reverse mode recomputes the row and accumulates the
+    adjoints of L, R, a, c, u, v (and of G, ``-adj_e Q^T``) in one pass over j.
 
     Parameters
     ----------
     n : int, rows of L and R (GP points)
-    K : int, columns of L and R
+    K : int, columns of L and R (the GP input dimension)
     settings : CompileSettings, optional (cache folder and compiler; the kernel's own flags are
         ``-O3 -march=native -ffast-math``)
 
     Returns
     -------
-    off_diagonal : casadi.Function ``(L (n, K), R (n, K), u (n, 1), v (n, 1)) -> e (1, 1)``, G = 0
-    diagonal : casadi.Function ``(L, R, u, v, G (n, n)) -> e``; G enters transposed (it is read by rows,
-        contiguously), which is G itself for the symmetric ``iK`` blocks of a GP
+    off_diagonal : casadi.Function ``(L (n, K), R (n, K), a (n, 1), c (n, 1), u (n, 1), v (n, 1)) -> e
+        (1, 1)``, G = 0
+    diagonal : casadi.Function ``(L, R, a, c, u, v, G (n, n)) -> e``; G enters transposed (it is read by
+        rows, contiguously), which is G itself for the symmetric ``iK`` blocks of a GP
 
     Raises
     ------
@@ -522,7 +555,7 @@ def pair_sum_functions(n: int, K: int, settings: CompileSettings | None = None) 
             raise ValueError(f"{label}: expected a positive integer, got {value!r}")
     out = []
     for with_G in (False, True):
-        name = f"pilco_pair_n{int(n)}_k{int(K)}_g{int(with_G)}"
+        name = _pair_name(int(n), int(K), with_G)
         lib = _compile_library(name, _pair_source(name, int(n), int(K), with_G), _PAIR_FLAGS, settings)
         out.append(ca.external(name, str(lib)))
     return out[0], out[1]

@@ -227,9 +227,14 @@ def gp_moments_function(
     return _gp_moments_graph(n, D, E, bool(model_uncertainty), name, None)
 
 
-def _pair_sum_mx(left: ca.MX, right: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
-    """sum_ij (u_i v_j - G_ij) exp(left_i . right_j) with the (n, n) matrix Q = exp(left right^T) formed."""
-    Q = ca.exp(ca.mtimes(left, right.T))  # (n, n)
+def _pair_sum_mx(
+    L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None
+) -> ca.MX:
+    """sum_ij (u_i v_j - G_ij) exp(a_i + c_j + L_i . R_j) with the (n, n) matrix Q formed.
+
+    log Q = [L, a, 1] [R, 1, c]^T: one product with two extra inner columns."""
+    ones = ca.DM.ones(L.shape[0], 1)
+    Q = ca.exp(ca.mtimes(ca.horzcat(L, a, ones), ca.horzcat(R, ones, c).T))  # (n, n)
     e = ca.mtimes(u.T, ca.mtimes(Q, v))
     if G is not None:
         e = e - ca.sum1(ca.sum2(G * Q))
@@ -239,10 +244,10 @@ def _pair_sum_mx(left: ca.MX, right: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None)
 def _gp_moments_graph(
     n: int, D: int, E: int, model_uncertainty: bool, name: str, pair_sum: Callable[..., ca.MX] | None
 ) -> ca.Function:
-    """The graph of :func:`gp_moments_function`; ``pair_sum(left, right, u, v, G)`` (None: formed with
-    MX matrix operations) computes ``sum_ij (u_i v_j - G_ij) exp(left_i . right_j)`` for each output
-    pair, ``G`` being None off the diagonal. A fused native kernel can be passed instead (see
-    :func:`pilco_casadi.compiled.pair_sum_functions`); it must give the same sum."""
+    """The graph of :func:`gp_moments_function`; ``pair_sum(L, R, a, c, u, v, G)`` (None: formed with
+    MX matrix operations, :func:`_pair_sum_mx`) computes ``sum_ij (u_i v_j - G_ij) exp(a_i + c_j + L_i .
+    R_j)`` for each output pair, ``G`` being None off the diagonal (a symmetric iK block on it). A fused
+    native kernel can be passed instead (see :func:`pilco_casadi.compiled.pair_sum_functions`)."""
     pair_sum = _pair_sum_mx if pair_sum is None else pair_sum
     m = ca.MX.sym("m", D, 1)
     s = ca.MX.sym("s", D, D)
@@ -254,7 +259,6 @@ def _gp_moments_graph(
     eye = ca.DM.eye(D)
 
     nu = X - ca.repmat(m.T, n, 1)  # (n, D)
-    ones = ca.DM.ones(n, 1)
     il2: list[ca.MX] = []  # Lambda_a^{-1} diagonals, (D, 1)
     log_alpha2: list[ca.MX] = []
     logk: list[ca.MX] = []  # log k_a(X_i, m), (n, 1)
@@ -292,12 +296,9 @@ def _gp_moments_graph(
             ZbW = ca.mtimes(Zb, W)
             ca_col = logk[a] + 0.5 * ca.sum2(ZaW * Za) - 0.5 * logdet(Rs)
             cb_col = logk[b] + 0.5 * ca.sum2(ZbW * Zb)
-            # log Q_ij = ca_i + cb_j + ZaW_i . Zb_j as one product with two extra inner columns
-            left = ca.horzcat(ZaW, ca_col, ones)
-            right = ca.horzcat(Zb, ones, cb_col)
-            # E[f_a f_b] = beta_a^T Q beta_b (- tr(iK_a Q) on the diagonal), Q = exp(left right^T)
+            # E[f_a f_b] = beta_a^T Q beta_b (- tr(iK_a Q) on the diagonal), log Q_ij = ca_i + cb_j + ZaW_i . Zb_j
             iKa = iK[:, a * n : (a + 1) * n] if a == b and model_uncertainty else None
-            Eab = pair_sum(left, right, beta[:, a], beta[:, b], iKa)
+            Eab = pair_sum(ZaW, Zb, ca_col, cb_col, beta[:, a], beta[:, b], iKa)
             if iKa is not None:
                 Eab = Eab + ca.exp(log_alpha2[a])
             Sab = Eab - M[a] * M[b]

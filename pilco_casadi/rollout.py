@@ -12,7 +12,15 @@ Cross-covariances are chained through the blocks' ``V = s^{-1} cov[input, output
 covariance is ever inverted. The cost is the saturating cost on the augmented state.
 
 The horizon Function is built once per :class:`Structure` (n, shapes, T); GP data, hyperparameters and policy
-parameters are its inputs, so new data of the same size do not trigger a rebuild.
+parameters are its inputs, so new data of the same size do not trigger a rebuild (pad the data to a size
+bucket with :func:`pilco_casadi.compiled.pad_gp_data` to keep the size).
+
+Cost of the value and gradient: the policy's beta (an nc x nc solve per action) is solved once per
+evaluation, not per step; the gradient is an explicit adjoint sweep over the horizon (a forward pass, then
+T reverse-mode products of one step with respect to the state and the policy only), so no adjoint of the
+GP data is ever formed and one step's intermediates are alive at a time. The remaining cost is the GP
+block's O(n^2) sums per output pair and step; :mod:`pilco_casadi.compiled` runs them in fused native
+kernels and compiles the whole value function.
 """
 
 from __future__ import annotations
@@ -208,10 +216,10 @@ def _gp_block(structure: Structure, fused_dir: str | None) -> ca.Function | None
     from .compiled import CompileSettings, pair_sum_functions
 
     st = structure
-    off, diag = pair_sum_functions(st.n, st.Dgp + 2, CompileSettings(cache_dir=fused_dir))
+    off, diag = pair_sum_functions(st.n, st.Dgp, CompileSettings(cache_dir=fused_dir))
 
-    def pair_sum(left: ca.MX, right: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
-        return off(left, right, u, v) if G is None else diag(left, right, u, v, G)
+    def pair_sum(L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
+        return off(L, R, a, c, u, v) if G is None else diag(L, R, a, c, u, v, G)
 
     return _moments._gp_moments_graph(st.n, st.Dgp, st.Dx, True, "gp_moments_fused", pair_sum)
 

@@ -197,26 +197,30 @@ def test_pair_kernel_value_and_every_adjoint_equal_the_mx_graph(tmp_path, with_G
     from pilco_casadi.compiled import pair_sum_functions
     from pilco_casadi.moments import _pair_sum_mx
 
-    n, K = 13, 8
+    n, K = 13, 6
     off, diag = pair_sum_functions(n, K, CompileSettings(cache_dir=tmp_path))
     rng = np.random.default_rng(9)
-    vals = dict(L=0.4 * rng.normal(size=(n, K)), R=0.4 * rng.normal(size=(n, K)), u=rng.normal(size=(n, 1)),
-                v=rng.normal(size=(n, 1)))
-    G = rng.normal(size=(n, n))
-    vals["G"] = G  # not symmetric here, so that the test sees which entry multiplies which term
-    sym = {k: ca.MX.sym(k, *np.shape(v)) for k, v in vals.items()}
-    args = [sym["L"], sym["R"], sym["u"], sym["v"]] + ([sym["G"]] if with_G else [])
+    vals = dict(L=0.4 * rng.normal(size=(n, K)), R=0.4 * rng.normal(size=(n, K)), a=0.3 * rng.normal(size=(n, 1)),
+                c=0.3 * rng.normal(size=(n, 1)), u=rng.normal(size=(n, 1)), v=rng.normal(size=(n, 1)))
+    vals["G"] = rng.normal(size=(n, n))  # not symmetric here, so that the test sees which entry is used
+    keys = ["L", "R", "a", "c", "u", "v"] + (["G"] if with_G else [])
+    sym = {k: ca.MX.sym(k, *np.shape(vals[k])) for k in keys}
+    args = [sym[k] for k in keys]
     e_k = (diag if with_G else off)(*args)
     # the kernel reads G by rows, i.e. sums (u_i v_j - G_ji) q_ij: the same value for the symmetric iK of
     # a GP, and the gradient with respect to G is that of G^T in the MX formula
-    e_m = _pair_sum_mx(sym["L"], sym["R"], sym["u"], sym["v"], sym["G"].T if with_G else None)
-    wrt = ca.vertcat(*[ca.vec(a) for a in args])
+    e_m = _pair_sum_mx(*args[:6], sym["G"].T if with_G else None)
+    wrt = ca.vertcat(*[ca.vec(x) for x in args])
     F = ca.Function("pair_check", args, [e_k, e_m, ca.gradient(e_k, wrt), ca.gradient(e_m, wrt)])
-    ek, em, gk, gm = (np.asarray(x) for x in F(*[vals[k] for k in ("L", "R", "u", "v", "G")[: len(args)]]))
+    ek, em, gk, gm = (np.asarray(x) for x in F(*[vals[k] for k in keys]))
     # the kernel reassociates sums of n^2 = 169 terms and uses a vector exp (<= 4 ulp): a few hundred
     # eps of the largest term, i.e. 1e-13 relative here
     assert ek.item() == pytest.approx(em.item(), rel=1e-13)
     np.testing.assert_allclose(gk, gm, rtol=1e-12, atol=1e-13 * np.abs(gm).max())
+    # the reverse mode asked for some adjoints only (the generic loop of the kernel)
+    F2 = ca.Function("pair_check2", args, [ca.gradient(e_k, sym["R"]), ca.gradient(e_m, sym["R"])])
+    g2k, g2m = (np.asarray(x) for x in F2(*[vals[k] for k in keys]))
+    np.testing.assert_allclose(g2k, g2m, rtol=1e-12, atol=1e-13 * np.abs(g2m).max())
 
 
 def test_fast_and_compiled_value_functions_equal_the_virtual_machine(tmp_path):
