@@ -137,7 +137,10 @@ display(Image(filename=str(OUT / "poles.png")))
 # %% [markdown]
 # **Linear against nonlinear.** From x* + r d the nonlinear closed loop (FMU plant under the policy) and
 # the linear one (`control.initial_response`) start together; their difference is of second order in r
-# when the linearisation is right, so halving r should divide the largest difference by about 4.
+# when the linearisation is right, so halving r should divide the largest difference by about 4. The
+# perturbations are small (r = 0.02 and 0.01 in rad and rad/s) because a learned policy can have a high
+# gain at the top: in a full run we measured K_pi = [-51, -5.6], which reaches the 2.5 N.m bound at a
+# deviation of 0.05 rad, where the linear model no longer applies.
 
 # %%
 steps = 30
@@ -145,16 +148,16 @@ times = dt * np.arange(steps + 1)
 direction = np.array([1.0, -2.0]) / np.sqrt(5.0)
 mismatch = {}
 with open_plant(scenario) as plant:
-    for r in (0.1, 0.05):
+    for r in (0.02, 0.01):
         x0 = x_rest + r * direction
         nonlinear = plant.rollout(lambda x: np.asarray(policy(x)).ravel(), x0, steps)
         linear = ct.initial_response(cl.sys, times, r * direction).states.T + x_rest
         n = nonlinear.n_steps + 1  # a failed rollout stops early
         mismatch[r] = float(np.abs(nonlinear.states - linear[:n]).max())
-        if r == 0.1:
+        if r == 0.02:
             nl_keep, lin_keep = nonlinear, linear
 print(", ".join(f"r = {r}: max |x_nonlinear - x_linear| = {m:.2e}" for r, m in mismatch.items()))
-print(f"ratio {mismatch[0.1] / mismatch[0.05]:.2f} (about 4 for a second-order difference)")
+print(f"ratio {mismatch[0.02] / mismatch[0.01]:.2f} (about 4 for a second-order difference)")
 fig = Figure(figsize=(7, 4))
 axes = fig.subplots(2, 1, sharex=True)
 for i, name in enumerate(("theta (rad)", "dtheta (rad/s)")):
@@ -162,7 +165,7 @@ for i, name in enumerate(("theta (rad)", "dtheta (rad/s)")):
     axes[i].plot(times, lin_keep[:, i], "--", label="linearised closed loop")
     axes[i].set_ylabel(name)
 axes[0].legend(fontsize=8)
-axes[0].set_title("recovery from x* + 0.1 d")
+axes[0].set_title("recovery from x* + 0.02 d")
 axes[1].set_xlabel("time (s)")
 fig.savefig(OUT / "linear_vs_nonlinear.png", dpi=100, bbox_inches="tight")
 display(Image(filename=str(OUT / "linear_vs_nonlinear.png")))
@@ -236,9 +239,12 @@ display(Image(filename=str(OUT / "cosimulation.png")))
 # **What this run shows.** The Jacobian check (CasADi against the FMU's directional derivatives) and the
 # export checks (.casadi, C, FMU and co-simulation against the policy in memory) have definite answers: any
 # difference well above rounding is a defect. The pole plot, the linear-against-nonlinear ratio and the
-# region of attraction describe this run's policy: with a policy that balances, the poles lie inside the unit
-# circle and the ratio is near 4. A learned RBF policy has no reason to match the LQR gain; it was optimised
-# for the swing-up from hanging, not for the quadratic cost near the top, so only its stability and its
-# margins are comparable. With the CI settings learning usually stops at its first solved trial; if this run
-# did not solve the swing-up, the printed poles and radius describe a policy that does not balance, and the
-# linear checks say so rather than certify anything.
+# region of attraction describe this run's policy: with a policy that balances, the poles lie inside the
+# unit circle and the ratio is near 4. A learned RBF policy has no reason to match the LQR gain; it was
+# optimised for the swing-up from hanging, not for the quadratic cost near the top, so only its stability
+# and its margins are comparable. A swing-up policy is also optimised only along the trajectories predicted
+# from hanging down, so its basin around the top can be small: in the full run mentioned above the region
+# of attraction came out at r = 0.125 (failing at 0.25) with 12 directions, against a high-gain, well
+# damped linear loop (spectral radius 0.21). With the CI settings learning usually stops at its first
+# solved trial; if this run did not solve the swing-up, the printed poles and radius describe a policy
+# that does not balance, and the linear checks say so rather than certify anything.
