@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 from IPython.display import Image, display
+from matplotlib.figure import Figure
 
 from pilco_casadi import plotting
 from pilco_casadi.evaluation import success_rate
@@ -77,8 +78,6 @@ print(f"{'diag S0':14s} {np.diag(scenario.S0)}")
 # about one link length from the target, and a narrow well around theta1 = theta2 = pi (both links up).
 
 # %%
-from matplotlib.figure import Figure  # noqa: E402 (kept next to its only use)
-
 grid = np.linspace(-np.pi, 2 * np.pi, 181)
 t1, t2 = np.meshgrid(grid, grid)
 states = np.column_stack([t1.ravel(), t2.ravel(), np.zeros(t1.size), np.zeros(t1.size)])

@@ -198,7 +198,8 @@ settings = LearnSettings(seed=SEED, search=PolicySearchSettings(max_iter=max_ite
 t0 = time.perf_counter()
 result = learn(scenario, settings, run_dir)
 print(f"wall time {time.perf_counter() - t0:.1f} s")
-plotting.plot_learning_curve([asdict(r) for r in result.trials], path=OUT / "learning_curve.png", title="third-party pendulum")
+plotting.plot_learning_curve([asdict(r) for r in result.trials], path=OUT / "learning_curve.png",
+                             title="third-party pendulum")
 display(Image(filename=str(OUT / "learning_curve.png")))
 
 # %% [markdown]
