@@ -24,8 +24,8 @@
 # early policies are rewarded for predictions whose cost is uncertain in promising regions.
 #
 # **Settings.** Without `CI` the notebook runs the scenario's settings (100 RBF centres, 30 learned trials,
-# up to 150 optimiser iterations per search), which takes hours; the paper reports a solution after about
-# 90 s of experience (30 trials of 3 s). With `CI` set it runs two learned trials with 10 centres and 10
+# up to 150 optimiser iterations per search): a long run, not timed here, in which the GP grows to 1240
+# transitions; the paper reports a solution after about 90 s of experience (30 trials of 3 s). With `CI` set it runs two learned trials with 10 centres and 10
 # optimiser iterations: it exercises the workflow, the exploration schedule and the plots, and it cannot
 # swing the pendubot up.
 

@@ -31,8 +31,8 @@
 #
 # **Settings.** The pendulum is the cheap scenario: with `CI` set the notebook learns with 20 RBF centres,
 # up to 5 learned trials of at most 40 optimiser iterations, and stops at the first solved trial; without
-# `CI` it uses 30 centres, up to 10 learned trials and 150 iterations. Whether the CI run solves the
-# swing-up depends on the seed and is printed below, not assumed.
+# `CI` it uses 30 centres, 10 learned trials and 150 iterations (about 11 minutes on a shared 2-core
+# machine). Whether the CI run solves the swing-up depends on the seed and is printed below, not assumed.
 
 # %%
 import importlib.util

@@ -32,8 +32,9 @@
 # The linear checks (2 to 4) only mean something for a policy that balances the pendulum; whether this
 # run's policy does is printed after learning. **Settings.** With `CI` set: 20 RBF centres, up to 5
 # learned trials of at most 40 optimiser iterations, stopping at the first solved trial, and a coarse
-# region-of-attraction estimate (4 directions, 3 bisections). Without `CI`: 30 centres, up to 10 trials,
-# 150 iterations and the default estimate (12 directions, 6 bisections).
+# region-of-attraction estimate (4 directions, 3 bisections). Without `CI`: 30 centres, 10 learned trials,
+# 150 iterations and the default estimate (12 directions, 6 bisections); about 6 minutes on a shared 2-core
+# machine.
 
 # %%
 import os
