@@ -62,7 +62,8 @@ def _old_rollout():
     speed work did not change numerically)."""
     src = subprocess.run(["git", "-C", str(ROOT), "show", f"{OLD_COMMIT}:pilco_casadi/rollout.py"],
                          capture_output=True, text=True, check=True).stdout
-    src = src.replace("from . import ", "from pilco_casadi import ").replace("from ._validation", "from pilco_casadi._validation")
+    src = src.replace("from . import ", "from pilco_casadi import ")
+    src = src.replace("from ._validation", "from pilco_casadi._validation")
     path = Path(tempfile.mkdtemp()) / "rollout_old.py"
     path.write_text(src)
     spec = importlib.util.spec_from_file_location("rollout_old", path)

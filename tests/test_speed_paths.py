@@ -69,7 +69,9 @@ def test_value_gradient_with_exploration_term_matches_central_differences():
     h = 1e-5
     for _ in range(3):
         d = rng.normal(size=theta.shape)
-        fd = (float(f(theta=theta + h * d, b=-0.2, **fixed)["J"]) - float(f(theta=theta - h * d, b=-0.2, **fixed)["J"])) / (2 * h)
+        Jp = float(f(theta=theta + h * d, b=-0.2, **fixed)["J"])
+        Jm = float(f(theta=theta - h * d, b=-0.2, **fixed)["J"])
+        fd = (Jp - Jm) / (2 * h)
         # central differences: truncation h^2 |J'''| / 6 ~ 1e-10 |d|^3, rounding eps |J| / h ~ 1e-10 for J ~ 6
         assert float(g @ d) == pytest.approx(fd, rel=1e-6, abs=1e-8)
 
