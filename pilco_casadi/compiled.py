@@ -13,8 +13,8 @@ Code generation cache
     :func:`compiled_function` writes the C code of a ``casadi.Function`` (``casadi.CodeGenerator``),
     compiles it with the system C compiler (with further translation units such as the kernels) into
     a shared library and loads it with ``casadi.external``. Libraries are cached on disk under a
-    SHA-256 hash of the generated source, the compiler command, the compiler's version and the machine
-    type; the source names the CasADi version and every shape, so a new trial with the same structure
+    SHA-256 hash of the generated source, the compiler command, the compiler's version and the CPU
+    (model and instruction-set flags, since the kernels use ``-march=native``); the source names the CasADi version and every shape, so a new trial with the same structure
     loads the library in milliseconds instead of compiling again, and any change of structure, code
     or compiler gives a new file. A library is written to a temporary name and renamed into place, so
     concurrent processes never load a partial file. :class:`CompileSettings` holds the switch
@@ -33,9 +33,11 @@ Padding to size buckets
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -113,6 +115,23 @@ class CompileSettings:
         return self.enabled and os.environ.get("PILCO_CASADI_NO_COMPILE", "") not in ("1", "true", "yes")
 
 
+@functools.lru_cache(maxsize=1)
+def _cpu_signature() -> str:
+    """Machine type, CPU model and instruction-set flags: libraries built with ``-march=native`` run only
+    on CPUs with the same instructions, so a cache folder shared between machines must tell them apart."""
+    parts = [platform.machine()]
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith(("model name", "flags")):
+                    parts.append(line.split(":", 1)[1].strip())
+                if len(parts) >= 3:
+                    break
+    except OSError:
+        parts.append(platform.processor())
+    return "\n".join(parts)
+
+
 def _compiler_version(compiler: str) -> str:
     try:
         out = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True, timeout=30)
@@ -179,7 +198,7 @@ def compiled_function(
         src = _generate_source(fn, Path(tmp))
         text = src.read_text() + "".join(f"\n/* unit: {flags} */\n{code}" for code, flags in extra_sources)
         try:
-            key = cache_key(text + "\n" + os.uname().machine, settings)
+            key = cache_key(text + "\n" + _cpu_signature(), settings)
         except RuntimeError as exc:
             warnings.warn(f"{exc}; using the uncompiled Function", RuntimeWarning, stacklevel=2)
             return fn
@@ -498,7 +517,7 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
 def _compile_library(name: str, source: str, flags: tuple[str, ...], settings: CompileSettings) -> Path:
     """Compile C ``source`` into ``cache_dir/name_<hash>.so`` unless it is cached; returns the path."""
     s = CompileSettings(enabled=True, cache_dir=settings.cache_dir, compiler=settings.compiler, flags=flags)
-    key = cache_key(source + "\n" + os.uname().machine, s)
+    key = cache_key(source + "\n" + _cpu_signature(), s)
     lib = settings.cache_dir / f"{name}_{key[:24]}.so"
     if lib.exists():
         return lib
