@@ -321,6 +321,30 @@ def test_check_run_of_a_third_party_fmu_scenario_uses_fmu_linearisation(run_dir,
     assert ref.fixed_point is not None and ref.fixed_point_closed.stable
 
 
+def test_check_run_of_a_saturated_lqr_policy_on_the_cartpole_reproduces_the_lqr_design(tmp_path):
+    # u = u_max tanh(K (x - x_eq) / u_max) has the gain K at x_eq, so the check of a run holding this policy
+    # must find the LQR closed loop itself (gains to rounding, poles to 1e-10), a stable loop, the target as
+    # rest state, and a region of attraction of positive size on the FMU plant.
+    sc = get_scenario("cartpole")
+    x_eq = np.asarray(sc.cost_target[:4])
+    settings = an.CheckSettings(roa_settings=an.RoaSettings(directions=3, r_max=0.8, bisections=2, budget_s=4.0))
+    _, sys_d = an.linearise_plant(sc, x_eq, [0.0], sc.dt)
+    Q = an.quadratic_cost_weights(sc, x_eq) + settings.lqr_Q_floor * np.eye(4)
+    K, _, poles = an.lqr_reference(sys_d, Q, settings.lqr_R * np.diag(1.0 / sc.u_max**2))
+    x = ca.SX.sym("x", 4)
+    u = float(sc.u_max[0]) * ca.tanh(ca.mtimes(ca.DM(K), x - ca.DM(x_eq)) / float(sc.u_max[0]))
+    ca.Function("policy", [x], [u], ["x"], ["u"]).save(str(tmp_path / "policy.casadi"))
+    (tmp_path / "summary.json").write_text(json.dumps({"scenario": "cartpole"}))
+    report = an.check_run(tmp_path, settings)
+    np.testing.assert_allclose(report.policy_gain, K, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(report.lqr_gain, K, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.sort_complex(report.poles), np.sort_complex(poles), atol=1e-10)
+    assert report.stable and abs(report.spectral_radius - np.max(np.abs(poles))) < 1e-10
+    np.testing.assert_allclose(report.fixed_point, x_eq, atol=1e-12)
+    assert report.roa is not None and report.roa.radius > 0
+    assert "cartpole" in str(report)
+
+
 def test_check_run_needs_a_summary(tmp_path):
     with pytest.raises(FileNotFoundError, match="summary.json"):
         an.check_run(tmp_path)
