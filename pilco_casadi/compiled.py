@@ -14,9 +14,10 @@ Code generation cache
     compiles it with the system C compiler (with further translation units such as the kernels) into
     a shared library and loads it with ``casadi.external``. Libraries are cached on disk under a
     SHA-256 hash of the generated source, the compiler command, the compiler's version and the CPU
-    (model and instruction-set flags, since the kernels use ``-march=native``); the source names the CasADi version and every shape, so a new trial with the same structure
-    loads the library in milliseconds instead of compiling again, and any change of structure, code
-    or compiler gives a new file. A library is written to a temporary name and renamed into place, so
+    (model and instruction-set flags, since the kernels use ``-march=native``); the source names the
+    CasADi version and every shape, so a new trial with the same structure loads the library in
+    milliseconds instead of compiling again, and any change of structure, code or compiler gives a
+    new file. A library is written to a temporary name and renamed into place, so
     concurrent processes never load a partial file. :class:`CompileSettings` holds the switch
     (``enabled``; also the environment variable ``PILCO_CASADI_NO_COMPILE=1``), the cache folder and
     the flags. :func:`compiled_value_function` compiles the kernel value function as a whole.
@@ -261,8 +262,8 @@ def compiled_value_function(structure: Structure, settings: CompileSettings | No
         return compiled_function(fn, settings)
     K = structure.Dgp
     units = tuple(
-        (_pair_source(_pair_name(structure.n, K, bool(g)), structure.n, K, bool(g)), " ".join(_PAIR_FLAGS))
-        for g in (0, 1)
+        (_pair_source(_pair_name(structure.n, K, g, u), structure.n, K, g, u), " ".join(_PAIR_FLAGS))
+        for g, u in ((False, False), (True, True))  # the kernels of rollout._gp_block
     )
     return compiled_function(fn, settings, units)
 
@@ -370,22 +371,29 @@ def pad_gp_data(data: dict[str, ArrayLike], n_pad: int) -> dict[str, np.ndarray]
 # --------------------------------------------------------------------------------------------------
 
 _PAIR_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-ffast-math")
-"""Flags of the pair kernel: its loops over j are independent, so -O3 vectorises them, and -ffast-math
-lets gcc call glibc's vector exp (libmvec, documented error of at most 4 ulp) and reassociate the
-dot products and sums; the kernel sees finite inputs only, and the tests bound the difference from
-the MX graph at 1e-12 relative."""
+"""Compile flags of the pair kernel: its loops over j are independent, so -O3 vectorises them, and
+-ffast-math lets gcc call glibc's vector exp (libmvec, documented error of at most 4 ulp) and
+reassociate the dot products and sums; the kernel sees finite inputs only, and the tests bound the
+difference from the MX graph at 1e-12 relative. The flags apply to compiling the kernel's translation
+unit only, never to linking (see :func:`_compile_library`)."""
 
 
-def _pair_source(name: str, n: int, K: int, with_G: bool) -> str:
+def _pair_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
     """C source of the external ``name`` (value) and ``adj1_name`` (reverse mode) of the pair sum
 
     e = sum_ij (u_i v_j - G_ji) exp(a_i + c_j + L_i . R_j),
     L, R (n, K) column-major, a, c, u, v (n,), G (n, n).
 
     G is read by rows (contiguous in j), hence G_ji; for the symmetric iK of a GP that is G_ij.
+    With ``upper`` the kernel sums the terms j >= i only, those with j > i twice: e_upper = sum_i w_ii
+    q_ii + 2 sum_{i<j} w_ij q_ij (w_ij = u_i v_j - G_ji), and its reverse mode is that of e_upper.
     """
     nin = 7 if with_G else 6
     gw = " - G[i * N + j]" if with_G else ""
+    fac = "2.0" if upper else "1.0"
+    # upper: row i covers columns j >= i; q_ii is halved so that one factor 2 serves the whole row
+    js = "(i > j0 ? i : j0)" if upper else "j0"
+    halve = "if (i >= j0 && i < j1) q[i] *= 0.5;" if upper else ""
     dense = lambda r, c: f"{{{r}, {c}, 1}}"  # noqa: E731  CasADi's compact dense pattern
     l_decl = " ".join(f"const double l{k} = L[i + {k} * N];" for k in range(K))
     dot = " + ".join([f"l{k} * R[j + {k} * N]" for k in range(K)])
@@ -393,7 +401,8 @@ def _pair_source(name: str, n: int, K: int, with_G: bool) -> str:
     acc_upd = " ".join(f"s{k} += g * R[j + {k} * N];" for k in range(K))
     acc_store = " ".join(f"aL[i + {k} * N] += s{k};" for k in range(K))
     ar_upd = " ".join(f"aR[j + {k} * N] += g * l{k};" for k in range(K))
-    return f"""/* fused pair sum of the GP moment block: {name} (n = {n}, K = {K}, G: {int(with_G)}) */
+    return f"""/* fused pair sum of the GP moment block: {name}
+   (n = {n}, K = {K}, G: {int(with_G)}, upper triangle: {int(upper)}) */
 #include <math.h>
 #include <string.h>
 typedef long long int casadi_int;
@@ -439,11 +448,13 @@ EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, i
   for (i = 0; i < N; ++i) {{
     double s = 0.0;
     const double ui = u[i];
-    row_exp(L, R, a, c, i, q, 0, N);
-    for (j = 0; j < N; ++j) s += (ui * v[j]{gw}) * q[j];
+    const casadi_int j0 = 0, j1 = N, jb = {js};
+    row_exp(L, R, a, c, i, q, jb, j1);
+    {halve}
+    for (j = jb; j < j1; ++j) s += (ui * v[j]{gw}) * q[j];
     e += s;
   }}
-  if (res[0]) res[0][0] = e;
+  if (res[0]) res[0][0] = {fac} * e;
   return 0;
 }}
 
@@ -465,7 +476,7 @@ EXPORT int adj1_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* 
 EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
   const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
   {"const double* G = arg[6];" if with_G else ""}
-  const double eb = arg[{nin + 1}] ? arg[{nin + 1}][0] : 0.0;
+  const double ebf = {fac} * (arg[{nin + 1}] ? arg[{nin + 1}][0] : 0.0);
   double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
   {"double* aG = res[6];" if with_G else ""}
   double* q = w;
@@ -478,12 +489,15 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
   if (au) memset(au, 0, sizeof(double) * N);
   if (av) memset(av, 0, sizeof(double) * N);
   /* the au, av and aG adjoints (of data, in the GP block) are formed row by row when asked for */
+  {"if (aG) memset(aG, 0, sizeof(double) * N * N);" if with_G else ""}
   if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
     const double ui = u[i];
-    row_exp(L, R, a, c, i, q, 0, N);
-    if (au) {{ double sv = 0.0; for (j = 0; j < N; ++j) sv += v[j] * q[j]; au[i] = eb * sv; }}
-    if (av) for (j = 0; j < N; ++j) av[j] += eb * ui * q[j];
-    {"if (aG) for (j = 0; j < N; ++j) aG[i * N + j] = -eb * q[j];" if with_G else ""}
+    const casadi_int j0 = 0, j1 = N, jb = {js};
+    row_exp(L, R, a, c, i, q, jb, j1);
+    {halve}
+    if (au) {{ double sv = 0.0; for (j = jb; j < j1; ++j) sv += v[j] * q[j]; au[i] = ebf * sv; }}
+    if (av) for (j = jb; j < j1; ++j) av[j] += ebf * ui * q[j];
+    {"if (aG) for (j = jb; j < j1; ++j) aG[i * N + j] = -ebf * q[j];" if with_G else ""}
   }}
   /* columns in tiles of TB, so that the tiles of R and adj_R stay in the first-level cache while every
      row i passes over them */
@@ -491,19 +505,22 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
     const casadi_int j1 = j0 + TB < N ? j0 + TB : N;
     for (i = 0; i < N; ++i) {{
       const double ui = u[i];
+      const casadi_int jb = {js};
       {l_decl}
       {acc_decl}
       double sa = 0.0;
-      row_exp(L, R, a, c, i, q, j0, j1);
+      if (jb >= j1) continue;
+      row_exp(L, R, a, c, i, q, jb, j1);
+      {halve}
       {{ /* two passes over the tile: gcc vectorises each (a single fused pass was not) */
-        for (j = j0; j < j1; ++j) {{
-          const double g = eb * (ui * v[j]{gw}) * q[j];
+        for (j = jb; j < j1; ++j) {{
+          const double g = ebf * (ui * v[j]{gw}) * q[j];
           {acc_upd}
           sa += g;
           q[j] = g;
         }}
-        if (aR) for (j = j0; j < j1; ++j) {{ const double g = q[j]; {ar_upd} }}
-        if (ac) for (j = j0; j < j1; ++j) ac[j] += q[j];
+        if (aR) for (j = jb; j < j1; ++j) {{ const double g = q[j]; {ar_upd} }}
+        if (ac) for (j = jb; j < j1; ++j) ac[j] += q[j];
       }}
       if (aL) {{ {acc_store} }}
       if (aa) aa[i] += sa;
@@ -525,21 +542,29 @@ def _compile_library(name: str, source: str, flags: tuple[str, ...], settings: C
     with tempfile.TemporaryDirectory(dir=settings.cache_dir, prefix=".build_") as tmp:
         src = Path(tmp) / f"{name}.c"
         src.write_text(source)
+        obj = src.with_suffix(".o")
         part = Path(tmp) / lib.name
-        cmd = [settings.compiler, *flags, "-fPIC", "-shared", str(src), "-o", str(part), "-lm"]
-        run = subprocess.run(cmd, capture_output=True, text=True)
-        if run.returncode != 0:
-            raise RuntimeError(f"compiling {name} failed ({' '.join(cmd)}): {run.stderr.strip()[:2000]}")
+        # compile and link in two steps: linking with -ffast-math would add crtfastmath.o, whose
+        # constructor switches the whole process to flush-to-zero arithmetic when the library is loaded
+        for cmd in (
+            [settings.compiler, *flags, "-fPIC", "-c", str(src), "-o", str(obj)],
+            [settings.compiler, "-shared", str(obj), "-o", str(part), "-lm"],
+        ):
+            run = subprocess.run(cmd, capture_output=True, text=True)
+            if run.returncode != 0:
+                raise RuntimeError(f"compiling {name} failed ({' '.join(cmd)}): {run.stderr.strip()[:2000]}")
         shutil.move(str(part), str(lib.with_suffix(".so.part")))
         os.replace(lib.with_suffix(".so.part"), lib)
     return lib
 
 
-def _pair_name(n: int, K: int, with_G: bool) -> str:
-    return f"pilco_pair6_n{n}_k{K}_g{int(with_G)}"
+def _pair_name(n: int, K: int, with_G: bool, upper: bool = False) -> str:
+    return f"pilco_pair8_n{n}_k{K}_{'u' if upper else 'g'}{int(with_G)}"
 
 
-def pair_sum_functions(n: int, K: int, settings: CompileSettings | None = None) -> tuple[ca.Function, ca.Function]:
+def pair_sum_functions(
+    n: int, K: int, settings: CompileSettings | None = None, *, triangular: bool = False
+) -> tuple[ca.Function, ca.Function]:
     """Native fused kernels of ``sum_ij (u_i v_j - G_ji) exp(a_i + c_j + L_i . R_j)``, with reverse mode.
 
     The GP moment block needs this sum for every output pair (a, b) (``E[f_a f_b] = beta_a^T Q beta_b -
@@ -547,7 +572,7 @@ def pair_sum_functions(n: int, K: int, settings: CompileSettings | None = None) 
     pair and step, an (n, n) product, its exponential and, in reverse mode, two more (n, n) by (n, K)
     products; the kernels instead loop over rows i, keep one row of Q (length n) and accumulate
     everything in the same pass, in O(n) memory. Reverse mode recomputes the row and accumulates the
-    adjoints of L, R, a, c, u, v (and of G, ``-adj_e Q^T``) in one pass over j.
+    adjoints of L, R, a, c, u, v (and of G, ``-adj_e Q^T``).
 
     Parameters
     ----------
@@ -555,6 +580,12 @@ def pair_sum_functions(n: int, K: int, settings: CompileSettings | None = None) 
     K : int, columns of L and R (the GP input dimension)
     settings : CompileSettings, optional (cache folder and compiler; the kernel's own flags are
         ``-O3 -march=native -ffast-math``)
+    triangular : bool
+        The diagonal kernel sums the upper triangle only, ``sum_i w_ii q_ii + 2 sum_{i<j} w_ij q_ij``:
+        half the work. That is the full sum, in value and in the derivatives of any composition, when
+        the arguments keep ``log Q`` and ``G`` symmetric and ``u = v``, as on the diagonal pairs of the
+        GP block (L = Z_a W, R = Z_a, a - c constant, W symmetric); its partial derivatives are those of
+        the triangle sum.
 
     Returns
     -------
@@ -573,8 +604,8 @@ def pair_sum_functions(n: int, K: int, settings: CompileSettings | None = None) 
         if isinstance(value, bool) or int(value) != value or value < 1:
             raise ValueError(f"{label}: expected a positive integer, got {value!r}")
     out = []
-    for with_G in (False, True):
-        name = _pair_name(int(n), int(K), with_G)
-        lib = _compile_library(name, _pair_source(name, int(n), int(K), with_G), _PAIR_FLAGS, settings)
+    for with_G, upper in ((False, False), (True, bool(triangular))):
+        name = _pair_name(int(n), int(K), with_G, upper)
+        lib = _compile_library(name, _pair_source(name, int(n), int(K), with_G, upper), _PAIR_FLAGS, settings)
         out.append(ca.external(name, str(lib)))
     return out[0], out[1]

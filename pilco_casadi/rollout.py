@@ -216,7 +216,8 @@ def _gp_block(structure: Structure, fused_dir: str | None) -> ca.Function | None
     from .compiled import CompileSettings, pair_sum_functions
 
     st = structure
-    off, diag = pair_sum_functions(st.n, st.Dgp, CompileSettings(cache_dir=fused_dir))
+    # the diagonal pairs have symmetric log Q, iK_a and u = v = beta_a: their triangle suffices
+    off, diag = pair_sum_functions(st.n, st.Dgp, CompileSettings(cache_dir=fused_dir), triangular=True)
 
     def pair_sum(L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
         return off(L, R, a, c, u, v) if G is None else diag(L, R, a, c, u, v, G)

@@ -225,6 +225,57 @@ def test_pair_kernel_value_and_every_adjoint_equal_the_mx_graph(tmp_path, with_G
     np.testing.assert_allclose(g2k, g2m, rtol=1e-12, atol=1e-13 * np.abs(g2m).max())
 
 
+def test_triangular_pair_kernel_equals_the_full_sum_on_symmetric_arguments(tmp_path):
+    from pilco_casadi.compiled import pair_sum_functions
+    from pilco_casadi.moments import _pair_sum_mx
+
+    n, K = 17, 5
+    _, tri = pair_sum_functions(n, K, CompileSettings(cache_dir=tmp_path), triangular=True)
+    rng = np.random.default_rng(12)
+    # the diagonal pairs of the GP block: L = Z W, R = Z with W symmetric, a = c + const, G symmetric, u = v
+    Z, Wm, c, k0, u = (ca.MX.sym(x, *shape) for x, shape in
+                       (("Z", (n, K)), ("Wm", (K, K)), ("c", (n, 1)), ("k0", (1, 1)), ("u", (n, 1))))
+    Ws = 0.5 * (Wm + Wm.T)
+    Gs = rng.normal(size=(n, n))
+    Gs = ca.DM(Gs + Gs.T)
+    args = (ca.mtimes(Z, Ws), Z, c + k0, c, u, u)
+    e_t = tri(*args, Gs)
+    e_f = _pair_sum_mx(*args, Gs)
+    wrt = ca.vertcat(ca.vec(Z), ca.vec(Wm), c, k0, u)
+    F = ca.Function("tri_check", [Z, Wm, c, k0, u], [e_t, e_f, ca.gradient(e_t, wrt), ca.gradient(e_f, wrt)])
+    vals = [0.4 * rng.normal(size=(n, K)), 0.3 * rng.normal(size=(K, K)), 0.3 * rng.normal(size=(n, 1)),
+            np.array([[0.2]]), rng.normal(size=(n, 1))]
+    et, ef, gt, gf = (np.asarray(x) for x in F(*vals))
+    # the triangle and the full sum differ only by rounding (log Q_ij and log Q_ji are the same number
+    # computed in two orders): 1e-13 relative to the largest term
+    assert et.item() == pytest.approx(ef.item(), rel=1e-12)
+    np.testing.assert_allclose(gt, gf, rtol=1e-11, atol=1e-12 * np.abs(gf).max())
+    # on general arguments its partial derivatives are those of the triangle sum itself
+    L, R, a, cc, uu, vv = (ca.MX.sym(x, n, K if x in "LR" else 1) for x in ("L", "R", "a", "cc", "uu", "vv"))
+    G = ca.MX.sym("G", n, n)
+    mask = ca.DM(np.triu(2.0 * np.ones((n, n)), 1) + np.eye(n))
+    Q = ca.exp(ca.mtimes(L, R.T) + ca.repmat(a, 1, n) + ca.repmat(cc.T, n, 1))
+    e_tri_mx = ca.sum1(ca.sum2(mask * (ca.mtimes(uu, vv.T) - G.T) * Q))
+    gen = [L, R, a, cc, uu, vv, G]
+    wrt = ca.vertcat(*[ca.vec(x) for x in gen])
+    H = ca.Function("tri_general", gen, [tri(*gen), e_tri_mx, ca.gradient(tri(*gen), wrt), ca.gradient(e_tri_mx, wrt)])
+    gvals = [0.4 * rng.normal(size=(n, K)), 0.4 * rng.normal(size=(n, K))] + [
+        0.3 * rng.normal(size=(n, 1)) for _ in range(4)] + [rng.normal(size=(n, n))]
+    h1, h2, d1, d2 = (np.asarray(x) for x in H(*gvals))
+    assert h1.item() == pytest.approx(h2.item(), rel=1e-12)
+    np.testing.assert_allclose(d1, d2, rtol=1e-11, atol=1e-12 * np.abs(d2).max())
+
+
+def test_loading_the_kernels_keeps_subnormal_arithmetic(tmp_path):
+    from pilco_casadi.compiled import compiled_value_function, pair_sum_functions
+
+    # a library linked with -ffast-math would switch the process to flush-to-zero when loaded
+    pair_sum_functions(7, 3, CompileSettings(cache_dir=tmp_path), triangular=True)
+    compiled_value_function(structure(5, 2, 1), CompileSettings(cache_dir=tmp_path, flags=("-O0",)))
+    tiny = np.float64(5e-324)  # the smallest subnormal
+    assert tiny * np.float64(1.0) > 0.0 and np.float64(1e-310) / np.float64(10.0) > 0.0
+
+
 def test_fast_and_compiled_value_functions_equal_the_virtual_machine(tmp_path):
     from pilco_casadi.compiled import compiled_value_function, fast_value_function
 
