@@ -25,8 +25,11 @@
 # 5. judge the learned policy by its success rate over fresh rollouts from p(x0).
 #
 # **Settings.** Without the environment variable `CI` the notebook uses the scenario's own settings
-# (the paper's: 4 s trials at 10 Hz, 50 RBF centres, 15 learned trials, up to 150 optimiser iterations per
-# policy search); that run takes a long time (an hour or more on a small machine). With `CI` set
+# (DESIGN.md section 4: 4 s trials at 10 Hz, 50 RBF centres, 15 learned trials; up to 150 optimiser
+# iterations per policy search). In one such run on a shared 2-core machine (seed 0) the swing-up was first
+# solved in the fifth learned trial, after 24 s of experience, and the policy search grew from 16 s in the
+# first learned trial to 8 minutes in the eighth, as the GP gains 40 points a trial; from that growth, all
+# 15 trials take well over an hour (that run was stopped after eight). With `CI` set
 # (the test suite does this) it runs two learned trials with 10 centres and 15 optimiser iterations,
 # which is far too little to swing the pole up: the CI run only shows that the workflow runs end to end
 # and what its outputs look like, not that the cart-pole is solved.
