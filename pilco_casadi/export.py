@@ -407,17 +407,13 @@ def cosimulate(plant_fmu: str | os.PathLike, policy_fmu: str | os.PathLike, scen
     Trajectory
         ``steps + 1`` states with actions and immediate costs (no measurement noise).
     """
-    from .plant import FMUPlant
-    from .scenarios import Scenario, immediate_cost
+    from .learner import open_plant
+    from .scenarios import Scenario
 
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
     if int(steps) != steps or steps < 0:
         raise ValueError(f"steps: expected a non-negative integer, got {steps!r}")
     x_start = as_vector("x0", x0, scenario.Dx)
-    with PolicyFMU(policy_fmu, scenario.state, scenario.action) as pol, FMUPlant(
-        plant_fmu, scenario.state, scenario.action, scenario.dt, scenario.parameters or None,
-        action_bounds=(-scenario.u_max, scenario.u_max),
-        cost=lambda x: float(immediate_cost(scenario, np.asarray(x)[None])[0]),
-    ) as plant:
+    with PolicyFMU(policy_fmu, scenario.state, scenario.action) as pol, open_plant(scenario, plant_fmu) as plant:
         return plant.rollout(pol, x_start, int(steps))

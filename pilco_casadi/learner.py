@@ -204,18 +204,26 @@ class LearningResult:
         return None
 
 
-def open_plant(scenario: Scenario):
-    """The scenario's plant as an :class:`~pilco_casadi.plant.FMUPlant` (built-in FMUs built on demand)."""
+def open_plant(scenario: Scenario, path: str | Path | None = None):
+    """The scenario's plant as an :class:`~pilco_casadi.plant.FMUPlant` (built-in FMUs built on demand).
+
+    Parameters
+    ----------
+    scenario : its FMU, variables, sampling time, parameters, state parameters, action bounds and cost
+    path : another FMU file of the same plant to open instead of ``scenario.fmu``
+    """
     from .plant import FMUPlant
 
-    path = Path(scenario.fmu)
-    if not scenario.fmu.endswith(".fmu"):
-        from .fmu_build import fmu_path
+    if path is None:
+        path = Path(scenario.fmu)
+        if not scenario.fmu.endswith(".fmu"):
+            from .fmu_build import fmu_path
 
-        path = fmu_path(scenario.fmu)
+            path = fmu_path(scenario.fmu)
     return FMUPlant(path, scenario.state, scenario.action, scenario.dt, scenario.parameters or None,
                     action_bounds=(-scenario.u_max, scenario.u_max),
-                    cost=lambda x: float(immediate_cost(scenario, np.asarray(x)[None])[0]))
+                    cost=lambda x: float(immediate_cost(scenario, np.asarray(x)[None])[0]),
+                    state_parameters=scenario.state_parameters or None)
 
 
 def training_data(scenario: Scenario, trajectories) -> tuple[np.ndarray, np.ndarray]:

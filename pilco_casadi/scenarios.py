@@ -61,6 +61,8 @@ class Scenario:
     gp_inputs, policy_inputs : indices into the augmented state feeding the GP (followed by the action)
         and the policy
     parameters : FMU parameter values set at instantiation
+    state_parameters : for an FMU whose state variables cannot be set: state name -> the FMU parameter that
+        the FMU copies into that state at initialisation (see :class:`pilco_casadi.plant.FMUPlant`)
     random_trials : J, the number of initial trials with uniformly random actions
     trials : N, the number of learned trials
     centres : number of RBF centres of the policy
@@ -85,6 +87,7 @@ class Scenario:
     gp_inputs: list[int]
     policy_inputs: list[int]
     parameters: dict[str, float] = field(default_factory=dict)
+    state_parameters: dict[str, str] = field(default_factory=dict)
     random_trials: int = 1
     trials: int = 15
     centres: int = 50

@@ -101,3 +101,22 @@ def test_bad_scenario_files_raise_naming_the_key(tmp_path, edit, message):
 def test_unknown_scenario_name_lists_the_builtins():
     with pytest.raises(ValueError, match="cartpole"):
         get_scenario("acrobot")
+
+
+def test_state_parameters_of_a_toml_scenario_reach_the_plant(tmp_path, monkeypatch):
+    path = tmp_path / "s.toml"
+    path.write_text(TOML.replace('[cost]', '[state_parameters]\nphi = "phi0"\nomega = "omega0"\n[cost]'))
+    sc = load_scenario(path)
+    assert sc.state_parameters == {"phi": "phi0", "omega": "omega0"}
+    seen = {}
+
+    class FakePlant:
+        def __init__(self, *args, **kwargs):
+            seen.update(kwargs)
+
+    import pilco_casadi.plant
+    from pilco_casadi.learner import open_plant
+
+    monkeypatch.setattr(pilco_casadi.plant, "FMUPlant", FakePlant)
+    open_plant(sc)
+    assert seen["state_parameters"] == {"phi": "phi0", "omega": "omega0"}
