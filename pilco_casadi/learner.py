@@ -31,9 +31,11 @@ import casadi as ca
 import numpy as np
 
 from . import checkpoint as _checkpoint
+from . import compiled as _compiled
 from . import moments as _moments
 from . import policy as _policy
 from . import rollout as _rollout
+from . import sparse_gp as _sparse_gp
 from .gp import CholeskyError, GPModel, GPSettings
 from .optimize import PolicySearchSettings, minimise
 from .scenarios import Scenario, augment_states, immediate_cost
@@ -444,17 +446,22 @@ def learn(
                 b = _rollout.exploration_weight(i, n_learned, scenario.b0) if scenario.b0 else 0.0
                 X, Y = training_data(scenario, trajectories)
                 t0 = time.perf_counter()
-                gp = _train_gp(X, Y, log_hyp, settings.gp, k, say)
+                if _sparse_gp.use_sparse(X.shape[0]):  # FITC with 300 inducing inputs above 300 points
+                    gp, _ = _sparse_gp.fit_sparse_gp(X, Y, log_hyp)
+                else:
+                    gp = _train_gp(X, Y, log_hyp, settings.gp, k, say)
                 log_hyp = gp.log_hyp_
                 gp_wall = time.perf_counter() - t0
                 say(f"  GP: n = {X.shape[0]}, trained in {gp_wall:.1f} s")
-                structure = _structure(scenario, X.shape[0])
-                data = gp.moment_inputs()
+                data = gp.moment_inputs()  # n = M inducing inputs for the sparse GP
+                n_pad = _compiled.padded_size(data["X"].shape[0])  # a bucket: later trials reuse the graph
+                data = _compiled.pad_gp_data(data, n_pad)
+                structure = _structure(scenario, n_pad)
                 # converted to DM once: NumPy -> DM conversion of iK (n x nE) costs more than an evaluation at large n
                 fixed = {k_: ca.DM(v) for k_, v in dict(mu0=scenario.mu0, S0=scenario.S0, u_max=scenario.u_max,
                                                         target=scenario.cost_target, W=scenario.cost_W,
                                                         **data).items()}
-                value = _rollout.value_function(structure)
+                value = _compiled.fast_value_function(structure)  # PILCO_CASADI_NO_COMPILE=1: plain VM
 
                 def fun(th: np.ndarray, b=b) -> tuple[float, np.ndarray]:
                     r = value(theta=th, b=b, **fixed)
