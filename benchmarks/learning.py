@@ -97,7 +97,6 @@ def main() -> None:
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     out_file = RESULTS / "learning.json"
-    data = json.loads(out_file.read_text()) if out_file.exists() else {}
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     except OSError:
@@ -124,8 +123,12 @@ def main() -> None:
         }
         plot = calibration_plot(name, Path(runs[0]["run_dir"]))
         entry["calibration_plot"] = None if plot is None else str(plot.relative_to(RESULTS.parent.parent))
+        # read just before writing: other scenarios may be benchmarked by other processes at the same time
+        data = json.loads(out_file.read_text()) if out_file.exists() else {}
         data[name] = entry
-        out_file.write_text(json.dumps(data, indent=2))
+        tmp = out_file.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(data, indent=2))
+        os.replace(tmp, out_file)
         print(f"{name}: {entry['n_solved']}/{entry['n_seeds']} solved, median experience "
               f"{entry['median_experience_to_solve_s']} s, median wall {entry['median_wall_s']:.0f} s -> {out_file}")
 
