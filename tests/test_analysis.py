@@ -345,6 +345,18 @@ def test_check_run_of_a_saturated_lqr_policy_on_the_cartpole_reproduces_the_lqr_
     assert "cartpole" in str(report)
 
 
+def test_cartpole_fixture_closed_loop_is_stable(tmp_path):
+    # The committed cart-pole policy (tests/data/README.md): the open loop has a pole outside the unit circle
+    # (the upright pole) and one on it (the cart position); the learned gain moves all inside.
+    shutil.copy(DATA / "cartpole_policy.casadi", tmp_path / "policy.casadi")
+    (tmp_path / "summary.json").write_text(json.dumps({"scenario": "cartpole"}))
+    report = an.check_run(tmp_path, an.CheckSettings(roa=False))
+    assert np.max(np.abs(np.linalg.eigvals(np.asarray(report.sys_d.A)))) > 1.0
+    assert report.policy_gain.shape == (1, 4)
+    assert report.stable and report.spectral_radius < 1.0
+    assert report.fixed_point_closed is not None and report.fixed_point_closed.stable
+
+
 def test_check_run_needs_a_summary(tmp_path):
     with pytest.raises(FileNotFoundError, match="summary.json"):
         an.check_run(tmp_path)

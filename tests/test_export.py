@@ -168,6 +168,20 @@ def test_cosimulation_swings_up_and_matches_the_plant_rollout(policy, policy_fmu
     np.testing.assert_allclose(tr.costs, ref.costs, rtol=0, atol=1e-8)
 
 
+def test_cartpole_cosimulation_swings_up_and_matches_the_plant_rollout(tmp_path):
+    # The committed cart-pole policy (tests/data/README.md) through its FMU, on the cart-pole plant FMU;
+    # tolerances as for the pendulum.
+    sc = get_scenario("cartpole")
+    fn = ex.load_policy(DATA / "cartpole_policy.casadi")
+    pol_fmu = ex.export_fmu(fn, tmp_path / "cartpole_policy.fmu", sc.state, sc.action)
+    tr = ex.cosimulate(fmu_path("cartpole"), pol_fmu, sc, sc.steps, sc.mu0)
+    assert tr.failed is None and is_solved(sc, tr.times, tr.costs), "the fixture policy swings up and holds"
+    with open_plant(sc) as plant:
+        ref = plant.rollout(lambda x: np.asarray(fn(x)).ravel(), sc.mu0, sc.steps)
+    np.testing.assert_allclose(tr.states, ref.states, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(tr.actions, ref.actions, rtol=0, atol=1e-8)
+
+
 def test_export_command_writes_c_library_and_fmu(tmp_path, scenario, capsys):
     shutil.copy(DATA / "pendulum_policy.casadi", tmp_path / "policy.casadi")
     (tmp_path / "summary.json").write_text(json.dumps(
