@@ -237,10 +237,12 @@ class _FmuDerivatives:
     """
 
     def __init__(self, path: Path, state: Sequence[str], action: Sequence[str], dt: float,
-                 parameters: dict[str, float] | None, x0: np.ndarray) -> None:
+                 parameters: dict[str, float] | None, x0: np.ndarray,
+                 state_parameters: dict[str, str] | None = None) -> None:
         from .plant import FMUPlant
 
-        self.plant = FMUPlant(path, state, action, dt, parameters, interface="ModelExchange")
+        self.plant = FMUPlant(path, state, action, dt, parameters, interface="ModelExchange",
+                              state_parameters=state_parameters)
         try:
             self.plant.reset(x0)
             md = self.plant.model_description
@@ -305,6 +307,7 @@ def linearise_fmu(
     dt: float,
     *,
     parameters: dict[str, float] | None = None,
+    state_parameters: dict[str, str] | None = None,
     method: str = "auto",
     step: float = 1e-5,
 ) -> tuple[ct.StateSpace, ct.StateSpace, FmuJacobianInfo]:
@@ -324,6 +327,10 @@ def linearise_fmu(
         Sampling time (s), > 0.
     parameters : dict of str to float, optional
         FMU parameter values set before initialisation.
+    state_parameters : dict of str to str, optional
+        For FMUs whose states cannot be set before initialisation: state name -> the parameter the FMU
+        copies into it (as in :class:`~pilco_casadi.plant.FMUPlant`). Only the initialisation uses it; the
+        linearisation point is then set through ``setContinuousStates``.
     method : {"auto", "directional", "central"}
         "auto" takes FMI 3 directional derivatives when the FMU declares
         ``providesDirectionalDerivatives``, else central differences.
@@ -351,7 +358,7 @@ def linearise_fmu(
     rel = _positive("step", step)
     if method not in ("auto", "directional", "central"):
         raise ValueError(f"method: expected 'auto', 'directional' or 'central', got {method!r}")
-    ev = _FmuDerivatives(path, state, action, h, parameters, x)
+    ev = _FmuDerivatives(path, state, action, h, parameters, x, state_parameters)
     try:
         offers = ev.version == 3 and _fmu_provides_directional(path, 3)
         if method == "directional" and not offers:
@@ -984,7 +991,8 @@ def check_run(run_dir: str | Path, settings: CheckSettings | None = None, scenar
         how = "casadi"
     else:
         sys_c, sys_d, info = linearise_fmu(scenario.fmu, scenario.state, scenario.action, x_eq, u_eq, scenario.dt,
-                                           parameters=scenario.parameters or None)
+                                           parameters=scenario.parameters or None,
+                                           state_parameters=scenario.state_parameters or None)
         f_eq = info.f_eq
         detail = f" differences (error <= {info.error:.1e})" if info.method == "central" else " derivatives"
         how = f"FMU, {info.method}{detail}"
