@@ -45,7 +45,7 @@ def run_one(name: str, seed: int, args) -> dict:
         seed=seed, trials=args.trials, stop_when_solved=not args.all_trials,
         search=PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time),
     )
-    out = Path(args.runs) / f"{name}-seed{seed}"
+    out = Path(args.runs) / f"{name}{args.tag}-seed{seed}"
     res = learn(sc, settings, out, log=None if args.quiet else sys.stdout)
     searches = [t.search_wall_s for t in res.trials if t.kind == "learned"]
     evaluation = success_rate(sc, res.policy, np.random.default_rng(10_000 + seed)) if res.solved else None
@@ -94,6 +94,7 @@ def main() -> None:
     ap.add_argument("--all-trials", action="store_true", help="do not stop at the first solved trial")
     ap.add_argument("--runs", default="runs/benchmark")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--tag", default="", help="suffix of the result key, e.g. '-ipopt' for an optimiser comparison")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     out_file = RESULTS / "learning.json"
@@ -121,11 +122,11 @@ def main() -> None:
             "median_search_wall_s": statistics.median([r["median_search_wall_s"] for r in runs if r["median_search_wall_s"]] or [0.0]),
             "runs": runs,
         }
-        plot = calibration_plot(name, Path(runs[0]["run_dir"]))
+        plot = calibration_plot(name + args.tag, Path(runs[0]["run_dir"]))
         entry["calibration_plot"] = None if plot is None else str(plot.relative_to(RESULTS.parent.parent))
         # read just before writing: other scenarios may be benchmarked by other processes at the same time
         data = json.loads(out_file.read_text()) if out_file.exists() else {}
-        data[name] = entry
+        data[name + args.tag] = entry
         tmp = out_file.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(data, indent=2))
         os.replace(tmp, out_file)

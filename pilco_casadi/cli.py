@@ -12,7 +12,13 @@ Subcommands
     :func:`pilco_casadi.fmu_build.fmu_dir` and print what was built, with times.
 ``learn SCENARIO [--seed S] [--trials N] [--out DIR] [--optimizer lbfgs|ipopt] [--max-iter K] ...``
     Run Algorithm 1 on a built-in scenario (cartpole, pendubot, double-pendulum, pendulum) or a scenario
-    TOML file, printing progress per trial and writing policy, trajectories, summary and plots to DIR.
+    TOML file, printing progress per trial and writing policy, trajectories, summary, checkpoints and
+    plots to DIR. ``learn --resume DIR`` continues a stopped run from its last complete trial.
+``check RUN_DIR [--no-roa] [--seed S] [--scenario SCENARIO]``
+    Linearise plant and learned policy at the target, compare with the discrete LQR design, print the
+    closed-loop poles and a region-of-attraction estimate, save RUN_DIR/poles.png.
+``export RUN_DIR [--c] [--fmu]``
+    Write the policy as C code with a shared library and as an FMI 3.0 FMU (state in, action out).
 """
 
 from __future__ import annotations
