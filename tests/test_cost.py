@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pilco_casadi import cost
+from ad_checks import check_ad_against_fd
 
 # Monte Carlo: N samples, a check passes within K_SE standard errors of the sample estimate. The
 # standard error of a sample mean is sqrt(var / N); that of a sample variance is sqrt((mu4 - var^2) / N)
@@ -51,49 +52,6 @@ def _quadratic_samples(x: np.ndarray, target: np.ndarray, W: np.ndarray) -> np.n
 def _sample(rng: np.random.Generator, m: np.ndarray, s: np.ndarray) -> np.ndarray:
     L = np.linalg.cholesky(s)
     return m + rng.standard_normal((N_MC, m.shape[0])) @ L.T
-
-
-def _directions(shape: tuple[int, int], symmetric: bool) -> list[np.ndarray]:
-    """Perturbation directions of a matrix input: unit entries, or E_ij + E_ji for symmetric inputs."""
-    rows, cols = shape
-    out = []
-    for j in range(cols):
-        for i in range(rows):
-            if symmetric and i < j:
-                continue
-            E = np.zeros(shape)
-            E[i, j] = 1.0
-            if symmetric:
-                E[j, i] = 1.0
-            out.append(E)
-    return out
-
-
-def _check_ad_against_fd(f: ca.Function, values: dict[str, np.ndarray], symmetric: set[str]) -> None:
-    """Every output of ``f`` differentiated by AD w.r.t. every input, against central differences."""
-    syms = {name: ca.MX.sym(name, *f.size_in(name)) for name in f.name_in()}
-    outs = f.call(syms)
-    jac = ca.Function(
-        "ad_jacobians",
-        list(syms.values()),
-        [ca.jacobian(outs[o], syms[i]) for o in f.name_out() for i in f.name_in()],
-    )
-    J = jac(*[values[name] for name in f.name_in()])
-    J = J if isinstance(J, tuple) else (J,)
-    k = 0
-    for o in f.name_out():
-        for i in f.name_in():
-            Jk = np.array(J[k])
-            k += 1
-            for E in _directions(f.size_in(i), i in symmetric):
-                plus = dict(values)
-                minus = dict(values)
-                plus[i] = values[i] + H * E
-                minus[i] = values[i] - H * E
-                fd = (np.array(f.call(plus)[o]) - np.array(f.call(minus)[o])).ravel(order="F") / (2 * H)
-                ad = Jk @ E.ravel(order="F")
-                scale = np.maximum(1.0, np.abs(ad))
-                assert np.all(np.abs(fd - ad) <= FD_TOL * scale), (o, i, E, fd, ad)
 
 
 def test_saturating_cost_matches_monte_carlo_full_rank():
@@ -160,7 +118,7 @@ def test_saturating_cost_gradients_match_finite_differences():
             "target": rng.standard_normal((D, 1)) * 0.3,
             "W": W,
         }
-        _check_ad_against_fd(cost.saturating_cost_function(D), values, symmetric={"s", "W"})
+        check_ad_against_fd(cost.saturating_cost_function(D), values, symmetric={"s", "W"}, h=H, tol=FD_TOL)
 
 
 def test_quadratic_cost_gradients_match_finite_differences():
@@ -173,7 +131,7 @@ def test_quadratic_cost_gradients_match_finite_differences():
         "target": rng.standard_normal((D, 1)),
         "W": B @ B.T / D,
     }
-    _check_ad_against_fd(cost.quadratic_cost_function(D), values, symmetric={"s", "W"})
+    check_ad_against_fd(cost.quadratic_cost_function(D), values, symmetric={"s", "W"}, h=H, tol=FD_TOL)
 
 
 def test_saturating_cost_of_a_point_mass_is_the_cost_at_the_point():

@@ -8,6 +8,7 @@ import pytest
 
 from pilco_casadi import moments, policy
 from pilco_casadi.gp import se_kernel
+from ad_checks import check_ad_against_fd
 
 # Monte Carlo: N samples; a check passes within K_SE standard errors of the sample estimate. The
 # standard error of a sample mean of y is sqrt(var y / N); a sample covariance entry cov[a, b] is the
@@ -48,42 +49,6 @@ def _assert_moments_match_samples(x: np.ndarray, y: np.ndarray, M, S, C) -> None
         for i in range(x.shape[1]):
             prod = dx[:, i] * dy[:, a]
             assert abs(C[i, a] - prod.mean()) <= K_SE * prod.std() / np.sqrt(n), (i, a, C[i, a], prod.mean())
-
-
-def _directions(shape: tuple[int, int], symmetric: bool) -> list[np.ndarray]:
-    """Perturbation directions of a matrix input: unit entries, or E_ij + E_ji for symmetric inputs."""
-    rows, cols = shape
-    out = []
-    for j in range(cols):
-        for i in range(rows):
-            if symmetric and i < j:
-                continue
-            E = np.zeros(shape)
-            E[i, j] = 1.0
-            if symmetric:
-                E[j, i] = 1.0
-            out.append(E)
-    return out
-
-
-def _check_ad_against_fd(f: ca.Function, values: dict[str, np.ndarray], symmetric: set[str]) -> None:
-    """Every output of ``f`` differentiated by AD w.r.t. every input, against central differences."""
-    syms = {name: ca.MX.sym(name, *f.size_in(name)) for name in f.name_in()}
-    outs = f.call(syms)
-    pairs = [(o, i) for o in f.name_out() for i in f.name_in()]
-    jac = ca.Function("ad_jacobians", list(syms.values()), [ca.jacobian(outs[o], syms[i]) for o, i in pairs])
-    J = jac(*[values[name] for name in f.name_in()])
-    J = dict(zip(pairs, (np.array(j) for j in (J if isinstance(J, tuple) else (J,)))))
-    for i in f.name_in():
-        for E in _directions(f.size_in(i), i in symmetric):
-            plus, minus = dict(values), dict(values)
-            plus[i] = values[i] + H * E
-            minus[i] = values[i] - H * E
-            fp, fm = f.call(plus), f.call(minus)
-            for o in f.name_out():
-                fd = (np.array(fp[o]) - np.array(fm[o])).ravel(order="F") / (2 * H)
-                ad = J[(o, i)] @ E.ravel(order="F")
-                assert np.all(np.abs(fd - ad) <= FD_TOL * np.maximum(1.0, np.abs(ad))), (o, i, E, fd, ad)
 
 
 def _rbf_problem(rng: np.random.Generator, D: int, U: int, nc: int) -> dict[str, np.ndarray]:
@@ -151,7 +116,7 @@ def test_rbf_policy_gradients_match_finite_differences():
         "s": _random_covariance(rng, D, 0.5),
         **_rbf_problem(rng, D, U, nc),
     }
-    _check_ad_against_fd(policy.rbf_policy_function(D, U, nc), values, symmetric={"s"})
+    check_ad_against_fd(policy.rbf_policy_function(D, U, nc), values, symmetric={"s"}, h=H, tol=FD_TOL)
 
 
 def test_squashed_rbf_policy_gradients_match_finite_differences():
@@ -163,7 +128,7 @@ def test_squashed_rbf_policy_gradients_match_finite_differences():
         **_rbf_problem(rng, D, U, nc),
         "u_max": np.array([[2.0], [3.5]]),
     }
-    _check_ad_against_fd(policy.squashed_rbf_policy_function(D, U, nc), values, symmetric={"s"})
+    check_ad_against_fd(policy.squashed_rbf_policy_function(D, U, nc), values, symmetric={"s"}, h=H, tol=FD_TOL)
 
 
 def test_linear_policy_gradients_match_finite_differences():
@@ -175,7 +140,7 @@ def test_linear_policy_gradients_match_finite_differences():
         "W": rng.standard_normal((U, D)),
         "b": rng.standard_normal((U, 1)),
     }
-    _check_ad_against_fd(policy.linear_policy_function(D, U), values, symmetric={"s"})
+    check_ad_against_fd(policy.linear_policy_function(D, U), values, symmetric={"s"}, h=H, tol=FD_TOL)
 
 
 @pytest.mark.parametrize("squashed", [False, True])
@@ -185,7 +150,7 @@ def test_rbf_policy_value_gradients_match_finite_differences(squashed):
     values = {"x": rng.standard_normal((D, 1)), **_rbf_problem(rng, D, U, nc)}
     if squashed:
         values["u_max"] = np.array([[2.0], [3.5]])
-    _check_ad_against_fd(policy.rbf_policy_value_function(D, U, nc, squashed=squashed), values, symmetric=set())
+    check_ad_against_fd(policy.rbf_policy_value_function(D, U, nc, squashed=squashed), values, symmetric=set(), h=H, tol=FD_TOL)
 
 
 # --------------------------------------------------------------------------------------------------
