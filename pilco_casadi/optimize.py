@@ -112,7 +112,10 @@ class _Tracker:
             return self._last[1]
         if self.stop_on_time and self.best_theta is not None and time.perf_counter() - self.t0 > self.settings.max_time_s:
             raise _TimeUp
-        value, grad = self.fun(theta)
+        try:
+            value, grad = self.fun(theta)
+        except RuntimeError:  # a CasADi evaluation error (e.g. a native kernel meeting inf) is a failed point
+            value, grad = math.nan, np.full(np.size(theta), math.nan)
         self.n_eval += 1
         value = float(value)
         grad = np.asarray(grad, dtype=float).ravel()

@@ -65,3 +65,15 @@ def test_bad_start_and_settings_raise():
         PolicySearchSettings(method="newton")
     with pytest.raises(ValueError, match="max_iter"):
         PolicySearchSettings(max_iter=0)
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "ipopt"])
+def test_an_evaluation_error_counts_as_a_failed_point(method):
+    def raises_beyond_half(x):
+        if x[0] > 0.5:
+            raise RuntimeError("Evaluation failed")
+        return rosenbrock(x)
+
+    res = minimise(raises_beyond_half, np.array([-1.2, 1.0]), PolicySearchSettings(method=method, max_iter=60))
+    assert np.all(np.isfinite(res.theta)) and res.theta[0] <= 0.5
+    assert res.value == pytest.approx(rosenbrock(res.theta)[0]) and res.value < res.initial_value
