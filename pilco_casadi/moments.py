@@ -106,6 +106,16 @@ def _pair_permutation(k: int) -> list[int]:
     return perm
 
 
+def _scaled_expm1(log_e: ca.MX, x: ca.MX) -> ca.MX:
+    """exp(log_e) (exp(x) - 1) elementwise, for log_e <= -|x| (as e_ij and s_ij of a covariance).
+
+    For |x| < 1 the product with expm1 keeps the accuracy of small covariances; beyond, the exponents are
+    added before exp, so a large variance (exp(x) overflowing while exp(log_e) underflows) gives the
+    correct small number instead of inf * 0 = NaN.
+    """
+    return ca.if_else(ca.fabs(x) < 1, ca.exp(log_e) * ca.expm1(x), ca.exp(log_e + x) - ca.exp(log_e))
+
+
 def _trig_blocks(mk: ca.MX, sk: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.MX]:
     """Exact moments of sin and cos of a Gaussian vector z ~ N(mk, sk), z of length k.
 
@@ -117,8 +127,8 @@ def _trig_blocks(mk: ca.MX, sk: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.M
     Notes
     -----
     With e_ij = exp(-(s_ii + s_jj) / 2), products expand by the sum formulas; subtracting the
-    products of means leaves factors exp(+-s_ij) - 1, computed with expm1 to keep accuracy for
-    small covariances::
+    products of means leaves factors e_ij (exp(+-s_ij) - 1), computed by :func:`_scaled_expm1` (expm1
+    for small covariances, exponents added before exp for large ones)::
 
         cov[sin z_i, sin z_j] = e_ij / 2 [expm1(s_ij) cos(m_i - m_j) - expm1(-s_ij) cos(m_i + m_j)]
         cov[sin z_i, cos z_j] = e_ij / 2 [expm1(-s_ij) sin(m_i + m_j) + expm1(s_ij) sin(m_i - m_j)]
@@ -132,14 +142,14 @@ def _trig_blocks(mk: ca.MX, sk: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX, ca.M
     Mi = ca.repmat(mk, 1, k)
     Mj = Mi.T
     Di = ca.repmat(d, 1, k)
-    e = ca.exp(-0.5 * (Di + Di.T))
-    ap = ca.expm1(sk)
-    am = ca.expm1(-sk)
+    log_e = -0.5 * (Di + Di.T)
+    ap = _scaled_expm1(log_e, sk)  # e_ij expm1(s_ij)
+    am = _scaled_expm1(log_e, -sk)  # e_ij expm1(-s_ij)
     dif = Mi - Mj
     add = Mi + Mj
-    SS = 0.5 * e * (ap * ca.cos(dif) - am * ca.cos(add))
-    SC = 0.5 * e * (am * ca.sin(add) + ap * ca.sin(dif))
-    CC = 0.5 * e * (ap * ca.cos(dif) + am * ca.cos(add))
+    SS = 0.5 * (ap * ca.cos(dif) - am * ca.cos(add))
+    SC = 0.5 * (am * ca.sin(add) + ap * ca.sin(dif))
+    CC = 0.5 * (ap * ca.cos(dif) + am * ca.cos(add))
     return Esin, Ecos, _sym(SS), SC, _sym(CC)
 
 
@@ -271,7 +281,7 @@ def _gp_moments_graph(
         log_alpha2.append(la2)
         inp = ca.mtimes(nu, ca.diag(il))  # nu Lambda^{-1/2}, (n, D)
         B = _sym(ca.mtimes(ca.mtimes(ca.diag(il), s), ca.diag(il)) + eye)
-        t = ca.solve(B, inp.T).T  # rows B^{-1} Lambda^{-1/2} nu_i
+        t = ca.solve(B, inp.T, "ldl").T  # rows B^{-1} Lambda^{-1/2} nu_i
         quad = ca.sum2(inp * t)  # nu_i^T (s + Lambda)^{-1} nu_i
         q = ca.exp(la2 - 0.5 * logdet(B) - 0.5 * quad)  # (n, 1)
         bq = beta[:, a] * q
@@ -289,7 +299,7 @@ def _gp_moments_graph(
             p = ca.sqrt(P)
             T = _sym(ca.mtimes(ca.mtimes(ca.diag(p), s), ca.diag(p)))
             Rs = T + eye
-            W = _sym(ca.solve(Rs, T))  # P^{1/2} R^{-1} s P^{1/2}
+            W = _sym(ca.solve(Rs, T, "ldl"))  # P^{1/2} R^{-1} s P^{1/2}
             Za = ca.mtimes(nu, ca.diag(il2[a] / p))  # P^{-1/2} Lambda_a^{-1} nu_i, rows
             Zb = ca.mtimes(nu, ca.diag(il2[b] / p))
             ZaW = ca.mtimes(Za, W)

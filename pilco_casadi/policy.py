@@ -244,7 +244,7 @@ def _rbf_beta_expr(
         d2 = ca.repmat(sq, 1, nc) + ca.repmat(sq.T, nc, 1) - 2.0 * ca.mtimes(A, A.T)
         K = ca.exp(-0.5 * d2)
         K = 0.5 * (K + K.T) + noise * ca.DM.eye(nc)
-        cols.append(ca.solve(K, targets[:, a]))
+        cols.append(ca.solve(K, targets[:, a], "ldl"))
     return ca.horzcat(*cols)
 
 

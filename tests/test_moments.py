@@ -659,3 +659,31 @@ def test_gp_predict_rejects_bad_input_naming_the_argument(change, match):
 def test_trig_augment_squash_reject_bad_input_naming_the_argument(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_moments_stay_finite_with_underflowing_and_huge_covariance_entries():
+    # A state predicted over many revolutions: angle variances ~ 1e3 and sin/cos cross-covariances
+    # ~ 1e-88 (exp(-s/2) factors). Householder QR squares such entries to 0 and returned NaN; the SPD
+    # solves (LDL) and the log-domain sin/cos factors must give the values of the matrix with those
+    # entries set to zero, up to rounding (their effect is below 1e-80 relative).
+    rng = np.random.default_rng(7)
+    D, n, E = 6, 30, 2
+    s = np.diag([397.0, 762.7, 0.5, 0.5, 0.5, 0.5])
+    s[0, 1] = s[1, 0] = -0.146
+    s[2, 4] = s[4, 2] = -1.3e-88
+    s[3, 5] = s[5, 3] = 1.6e-173
+    s_clean = np.where(np.abs(s) < 1e-80, 0.0, s)
+    m = np.array([2.5, 9.1, 0.0, 0.0, 0.0, 0.0])
+    X = rng.normal(size=(n, D))
+    Y = rng.normal(size=(n, E))
+    log_hyp = np.column_stack([np.zeros((E, D)), np.zeros(E), np.full(E, np.log(0.1))])
+    out = mo.gp_predict(X, Y, log_hyp, m, s)
+    ref = mo.gp_predict(X, Y, log_hyp, m, s_clean)
+    for a, b in zip(out, ref):
+        assert np.all(np.isfinite(a))
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
+    M, S, C = mo.trig_moments(np.array([2.5, 9.1]), np.array([[1e3, 400.0], [400.0, 800.0]]), [0, 1])
+    assert np.all(np.isfinite(M)) and np.all(np.isfinite(S)) and np.all(np.isfinite(C))
+    # all means and covariances of sin/cos vanish like exp(-s/2) here, except the diagonal variances
+    # E[sin^2] - 0 = (1 - exp(-2 s) cos 2m) / 2 ~ 1/2
+    np.testing.assert_allclose(np.diag(S), 0.5, atol=1e-12)
