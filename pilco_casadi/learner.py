@@ -175,7 +175,6 @@ class LearningResult:
     trials : one record per trial, random trials first
     trajectories : the plant trajectories, in trial order
     theta : (n_theta,) final policy parameters (layout of :func:`pilco_casadi.policy.pack_rbf`)
-    structure : the policy/GP structure of the final policy
     policy : casadi.Function ``x`` (Dx,) -> ``u`` (U,), the bounded (squashed) final policy
     out_dir : where the files were written (None if nowhere)
     wall_s : wall time of the run (of this call, when it resumed a run)
@@ -267,8 +266,7 @@ def _structure(scenario: Scenario, n: int) -> _rollout.Structure:
 
 
 def _initial_policy(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
-    m, s, _ = _moments.augment_moments(scenario.mu0, scenario.S0, scenario.angles) if scenario.angles else (
-        scenario.mu0, scenario.S0, None)
+    m, s, _ = _moments.augment_moments(scenario.mu0, scenario.S0, scenario.angles)  # identity without angles
     pi = scenario.policy_inputs
     trig = [k for k, i in enumerate(pi) if i >= scenario.Dx]  # sin/cos inputs
     centres, targets, log_ell = _policy.init_rbf_policy(
@@ -285,12 +283,6 @@ class _Log:
     def __call__(self, text: str) -> None:
         if self.stream is not None:
             print(text, file=self.stream, flush=True)
-
-
-def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
 
 
 def _atomic(path: Path, write: Callable[[Path], Any]) -> None:
@@ -400,8 +392,8 @@ def learn(
 
     def write_summary() -> None:
         if out is not None:
-            _write_json(out / "summary.json", _summary(scenario, settings, records, time.perf_counter() - t_run,
-                                                       stop_reason, resumed_from))
+            summary = _summary(scenario, settings, records, time.perf_counter() - t_run, stop_reason, resumed_from)
+            _atomic(out / "summary.json", lambda path: path.write_text(json.dumps(summary, indent=2)))
 
     policy_fn = None
     with open_plant(scenario) as plant:
@@ -443,7 +435,7 @@ def learn(
                                    f"(every trial so far failed early)")
                     say(f"  stopping: {stop_reason}")
                     break
-                b = _rollout.exploration_weight(i, n_learned, scenario.b0) if scenario.b0 else 0.0
+                b = _rollout.exploration_weight(i, n_learned, scenario.b0)
                 X, Y = training_data(scenario, trajectories)
                 t0 = time.perf_counter()
                 if _sparse_gp.use_sparse(X.shape[0]):  # FITC with 300 inducing inputs above 300 points
