@@ -394,7 +394,6 @@ def _pair_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -
     # upper: row i covers columns j >= i; q_ii is halved so that one factor 2 serves the whole row
     js = "(i > j0 ? i : j0)" if upper else "j0"
     halve = "if (i >= j0 && i < j1) q[i] *= 0.5;" if upper else ""
-    dense = lambda r, c: f"{{{r}, {c}, 1}}"  # noqa: E731  CasADi's compact dense pattern
     l_decl = " ".join(f"const double l{k} = L[i + {k} * N];" for k in range(K))
     dot = " + ".join([f"l{k} * R[j + {k} * N]" for k in range(K)])
     acc_decl = " ".join(f"double s{k} = 0.0;" for k in range(K))

@@ -14,7 +14,6 @@ import os
 import shutil
 import time
 import zipfile
-from collections.abc import Callable
 from ctypes import c_double
 from pathlib import Path
 

@@ -5,7 +5,6 @@ failure during a trial, bad settings)."""
 import importlib.util
 import json
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
