@@ -11,6 +11,12 @@ Usage::
     python3 benchmarks/learning.py cartpole --seeds 0 1 2 3 4 5 6 7 8 9
     python3 benchmarks/learning.py pendubot --seeds 0 1 2 3 4
     python3 benchmarks/learning.py pendulum double-pendulum --seeds 0
+    python3 benchmarks/learning.py pendubot --seeds 0 1 2 3 4 --jobs 2 --reuse
+
+``--jobs 2`` runs two seeds at a time in separate processes (one per core). ``--reuse`` takes a seed whose run
+folder already holds a finished run (a checkpoint with a stop reason, written with the same settings) from that
+folder instead of learning it again; its wall times are those of the original run, and the entry lists it
+under ``reused_seeds``.
 
 This takes hours for the paper's scenarios; it is not part of the test suite.
 """
@@ -25,6 +31,8 @@ import statistics
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -46,14 +54,20 @@ def run_one(name: str, seed: int, args) -> dict:
         search=PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time),
     )
     out = Path(args.runs) / f"{name}{args.tag}-seed{seed}"
-    res = learn(sc, settings, out, log=None if args.quiet else sys.stdout)
+    reused = args.reuse and _finished(out)
+    if reused:
+        # a finished run resumes to its recorded result without new trials; keep the original wall time
+        original_wall_s = json.loads((out / "summary.json").read_text())["wall_s"]
+    res = learn(sc, settings, out, log=None if args.quiet else sys.stdout, resume=reused)
+    wall_s = original_wall_s if reused else res.wall_s
     searches = [t.search_wall_s for t in res.trials if t.kind == "learned"]
     evaluation = success_rate(sc, res.policy, np.random.default_rng(10_000 + seed)) if res.solved else None
     return {
         "seed": seed,
         "solved": res.solved,
         "experience_to_solve_s": res.experience_to_solve_s,
-        "wall_s": res.wall_s,
+        "wall_s": wall_s,
+        "reused": reused,
         "median_search_wall_s": statistics.median(searches) if searches else None,
         "success_rate_20": None if evaluation is None else evaluation.rate,
         "trials": [
@@ -63,6 +77,23 @@ def run_one(name: str, seed: int, args) -> dict:
         ],
         "run_dir": str(out),
     }
+
+
+def _finished(run_dir: Path) -> bool:
+    """True when ``run_dir`` holds a checkpoint of a run that stopped (solved or out of trials) and its summary."""
+    ck, summary = run_dir / "checkpoint.json", run_dir / "summary.json"
+    if not (ck.is_file() and summary.is_file()):
+        return False
+    return json.loads(ck.read_text()).get("stop_reason") is not None
+
+
+def _run_logged(name: str, seed: int, args) -> dict:
+    t0 = time.perf_counter()
+    r = run_one(name, seed, args)
+    print(f"{name} seed {seed}: solved={r['solved']} experience={r['experience_to_solve_s']} "
+          f"wall={time.perf_counter() - t0:.0f}s success={r['success_rate_20']}"
+          + (" (reused)" if r["reused"] else ""), flush=True)
+    return r
 
 
 def calibration_plot(name: str, run_dir: Path) -> Path | None:
@@ -94,6 +125,8 @@ def main() -> None:
     ap.add_argument("--all-trials", action="store_true", help="do not stop at the first solved trial")
     ap.add_argument("--runs", default="runs/benchmark")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--jobs", type=int, default=1, help="seeds learned at the same time, one process each")
+    ap.add_argument("--reuse", action="store_true", help="take finished runs in the run folders as they are")
     ap.add_argument("--tag", default="", help="suffix of the result key, e.g. '-ipopt' for an optimiser comparison")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -103,16 +136,17 @@ def main() -> None:
     except OSError:
         commit = ""
     for name in args.scenarios:
-        runs = []
-        for seed in args.seeds:
-            t0 = time.perf_counter()
-            runs.append(run_one(name, seed, args))
-            r = runs[-1]
-            print(f"{name} seed {seed}: solved={r['solved']} experience={r['experience_to_solve_s']} "
-                  f"wall={time.perf_counter() - t0:.0f}s success={r['success_rate_20']}", flush=True)
+        if args.jobs > 1:
+            args.quiet = True  # interleaved per-trial logs of several processes are unreadable
+            with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
+                runs = list(pool.map(_run_logged, [name] * len(args.seeds), args.seeds, [args] * len(args.seeds)))
+        else:
+            runs = [_run_logged(name, seed, args) for seed in args.seeds]
         solved = [r for r in runs if r["solved"]]
         entry = {
             "settings": {k: getattr(args, k) for k in ("trials", "centres", "optimizer", "max_iter", "max_search_time")},
+            "jobs": args.jobs,
+            "reused_seeds": [r["seed"] for r in runs if r["reused"]],
             "commit": commit,
             "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_avg_1min": os.getloadavg()[0]},
             "n_seeds": len(runs),
