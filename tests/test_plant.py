@@ -334,6 +334,7 @@ def test_thirdparty_fmi2_model_exchange_matches_reference(thirdparty_fmus):
     np.testing.assert_allclose(traj.states, reference_rollout(model, x0, actions, 0.1), rtol=0, atol=ME_THIRDPARTY)
 
 
+@pytest.mark.isolated
 def test_thirdparty_fmi2_co_simulation_matches_reference(thirdparty_fmus):
     model = MODELS["pendulum"]()
     rng = np.random.default_rng(22)
@@ -347,6 +348,7 @@ def test_thirdparty_fmi2_co_simulation_matches_reference(thirdparty_fmus):
     np.testing.assert_array_equal(again.states, traj.states)
 
 
+@pytest.mark.isolated
 def test_thirdparty_fmi3_co_simulation_matches_reference(thirdparty_fmus):
     # Its states are outputs with initial="exact": start values are set directly, no state_parameters.
     model = MODELS["pendulum"]()
@@ -366,6 +368,7 @@ def test_thirdparty_fmi3_co_simulation_matches_reference(thirdparty_fmus):
                 plant.step([0.0])
 
 
+@pytest.mark.isolated
 def test_fmu_without_settable_states_needs_state_parameters(thirdparty_fmus):
     with pytest.raises(StateResetError, match="cannot be reset to an arbitrary state"):
         pendulum_plant(thirdparty_fmus["cs"])
@@ -539,6 +542,7 @@ def test_solver_step_limit_turns_into_simulation_error_not_a_hang(thirdparty_fmu
         assert plant.rhs_evaluations > 3 * 10
 
 
+@pytest.mark.isolated
 @pytest.mark.parametrize("parameters", [{"dtheta_max": 1.0}, {"l": 0.0}], ids=["step-returns-false", "step-raises"])
 def test_co_simulation_failure_raises_simulation_error(thirdparty_fmus, parameters):
     # The pythonfmu model fails its doStep once |dtheta| > dtheta_max, and raises for l = 0.
@@ -568,6 +572,7 @@ def test_close_frees_the_instance_and_files_and_is_idempotent(thirdparty_fmus):
         plant.reset([0.1, 0.0])
 
 
+@pytest.mark.isolated
 def test_context_manager_closes_on_error(thirdparty_fmus):
     with pytest.raises(RuntimeError, match="boom"):
         with pendulum_plant(thirdparty_fmus["cs"], state_parameters=CS_STATES) as plant:
