@@ -6,7 +6,9 @@ Fused pair kernels
     The GP moment block needs, for every output pair and every step, ``sum_ij (u_i v_j - G_ji)
     exp(a_i + c_j + L_i . R_j)`` over the n GP points. :func:`pair_sum_functions` generates C for that sum and for
     its reverse mode, compiles it and loads it with ``casadi.external`` (CasADi finds the reverse mode
-    by the name ``adj1_<name>``); the loops keep one row of the (n, n) matrix at a time.
+    by the name ``adj1_<name>``); the loops keep one row of the (n, n) matrix at a time. The sum's
+    derivatives are accumulated with its value, so the value function's forward sweep records them
+    and its backward sweep computes no exponential of the pair sums again.
     :func:`fast_value_function` is the value function with these kernels inside.
 
 Code generation cache
@@ -379,14 +381,27 @@ unit only, never to linking (see :func:`_compile_library`)."""
 
 
 def _pair_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
-    """C source of the external ``name`` (value) and ``adj1_name`` (reverse mode) of the pair sum
+    """C source of one translation unit: the kernel ``name`` (:func:`_kernel_source`) and ``name_given``
+    (:func:`_given_source`)."""
+    return _kernel_source(name, n, K, with_G, upper) + _given_source(name, n, K, with_G, upper)
 
-    e = sum_ij (u_i v_j - G_ji) exp(a_i + c_j + L_i . R_j),
+
+def _kernel_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
+    """C source of the external ``name`` and its reverse mode ``adj1_name`` for the pair sum
+
+    e = sum_ij w_ij q_ij,  w_ij = u_i v_j - G_ji,  q_ij = exp(a_i + c_j + L_i . R_j),
     L, R (n, K) column-major, a, c, u, v (n,), G (n, n).
 
     G is read by rows (contiguous in j), hence G_ji; for the symmetric iK of a GP that is G_ij.
     With ``upper`` the kernel sums the terms j >= i only, those with j > i twice: e_upper = sum_i w_ii
-    q_ii + 2 sum_{i<j} w_ij q_ij (w_ij = u_i v_j - G_ji), and its reverse mode is that of e_upper.
+    q_ii + 2 sum_{i<j} w_ij q_ij, and its derivatives are those of e_upper.
+
+    Outputs of ``name``: ``e`` and the derivatives of e with respect to L, R, a and c (``gL``, ``gR``,
+    ``ga``, ``gc``). e is linear in the weights, so these do not depend on any adjoint seed: the row
+    pass that sums e accumulates them too, and ``adj1_name`` scales them by the seed of e instead of
+    recomputing the n^2 exponentials. A caller that uses e only gets null pointers for the others
+    (CasADi passes null for unused outputs) and the cheaper loop that sums e alone. The adjoints of the
+    data u, v, G, when asked for, recompute the rows in ``adj1_name``.
     """
     nin = 7 if with_G else 6
     gw = " - G[i * N + j]" if with_G else ""
@@ -398,8 +413,9 @@ def _pair_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -
     dot = " + ".join([f"l{k} * R[j + {k} * N]" for k in range(K)])
     acc_decl = " ".join(f"double s{k} = 0.0;" for k in range(K))
     acc_upd = " ".join(f"s{k} += g * R[j + {k} * N];" for k in range(K))
-    acc_store = " ".join(f"aL[i + {k} * N] += s{k};" for k in range(K))
-    ar_upd = " ".join(f"aR[j + {k} * N] += g * l{k};" for k in range(K))
+    acc_store = " ".join(f"gL[i + {k} * N] += s{k};" for k in range(K))
+    ar_upd = " ".join(f"gR[j + {k} * N] += g * l{k};" for k in range(K))
+    empty_nk = "{N, K, " + ", ".join(["0"] * (K + 1)) + "}"
     return f"""/* fused pair sum of the GP moment block: {name}
    (n = {n}, K = {K}, G: {int(with_G)}, upper triangle: {int(upper)}) */
 #include <math.h>
@@ -414,7 +430,10 @@ static const casadi_int sp_nk[3] = {{N, K, 1}};
 static const casadi_int sp_n1[3] = {{N, 1, 1}};
 static const casadi_int sp_nn[3] = {{N, N, 1}};
 static const casadi_int sp_11[3] = {{1, 1, 1}};
-static const casadi_int sp_11_empty[4] = {{1, 1, 0, 0}}; /* (1, 1) with no entry */
+/* structurally empty: (1, 1), (N, K) and (N, 1) with no entry; CasADi need not provide these inputs */
+static const casadi_int sp_11_empty[4] = {{1, 1, 0, 0}};
+static const casadi_int sp_nk_empty[{K + 3}] = {empty_nk};
+static const casadi_int sp_n1_empty[4] = {{N, 1, 0, 0}};
 
 /* row i: q_j = exp(a_i + c_j + L_i . R_j); the K terms are written out so that one pass over j keeps
    them in registers */
@@ -428,77 +447,46 @@ static void row_exp(const double* restrict L, const double* restrict R, const do
 }}
 
 EXPORT casadi_int {name}_n_in(void) {{ return {nin}; }}
-EXPORT casadi_int {name}_n_out(void) {{ return 1; }}
+EXPORT casadi_int {name}_n_out(void) {{ return 5; }}
 EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
   switch (i) {{ case 0: case 1: return sp_nk; case 2: case 3: case 4: case 5: return sp_n1;
                case 6: return {"sp_nn" if with_G else "0"}; default: return 0; }}
 }}
-EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{ return i == 0 ? sp_11 : 0; }}
+EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{
+  switch (i) {{ case 0: return sp_11; case 1: case 2: return sp_nk; case 3: case 4: return sp_n1; default: return 0; }}
+}}
 EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
-  *sz_arg = {nin}; *sz_res = 1; *sz_iw = 0; *sz_w = N; return 0;
+  *sz_arg = {nin}; *sz_res = 5; *sz_iw = 0; *sz_w = N; return 0;
 }}
 EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
   const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
   {"const double* G = arg[6];" if with_G else ""}
+  double *gL = res[1], *gR = res[2], *ga = res[3], *gc = res[4];
   double* q = w;
   double e = 0.0;
-  casadi_int i, j;
-  (void)iw; (void)mem;
-  for (i = 0; i < N; ++i) {{
-    double s = 0.0;
-    const double ui = u[i];
-    const casadi_int j0 = 0, j1 = N, jb = {js};
-    row_exp(L, R, a, c, i, q, jb, j1);
-    {halve}
-    for (j = jb; j < j1; ++j) s += (ui * v[j]{gw}) * q[j];
-    e += s;
-  }}
-  if (res[0]) res[0][0] = {fac} * e;
-  return 0;
-}}
-
-/* reverse mode: inputs (L, R, a, c, u, v[, G], e, adj_e), outputs (adj_L, adj_R, adj_a, adj_c, adj_u,
-   adj_v[, adj_G]); with g_ij = adj_e (u_i v_j - G_ji) q_ij: adj_L_i = sum_j g_ij R_j, adj_R_j = sum_i
-   g_ij L_i, adj_a_i = sum_j g_ij, adj_c_j = sum_i g_ij, adj_u_i = adj_e sum_j v_j q_ij, adj_v_j = adj_e
-   sum_i u_i q_ij, adj_G_ji = -adj_e q_ij */
-EXPORT casadi_int adj1_{name}_n_in(void) {{ return {nin + 2}; }}
-EXPORT casadi_int adj1_{name}_n_out(void) {{ return {nin}; }}
-EXPORT const casadi_int* adj1_{name}_sparsity_in(casadi_int i) {{
-  if (i < {nin}) return {name}_sparsity_in(i);
-  /* the nominal output e is not read: declared structurally empty, CasADi need not compute it */
-  return i == {nin} ? sp_11_empty : (i == {nin + 1} ? sp_11 : 0);
-}}
-EXPORT const casadi_int* adj1_{name}_sparsity_out(casadi_int i) {{ return {name}_sparsity_in(i); }}
-EXPORT int adj1_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
-  *sz_arg = {nin + 2}; *sz_res = {nin}; *sz_iw = 0; *sz_w = N; return 0;
-}}
-EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
-  const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
-  {"const double* G = arg[6];" if with_G else ""}
-  const double ebf = {fac} * (arg[{nin + 1}] ? arg[{nin + 1}][0] : 0.0);
-  double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
-  {"double* aG = res[6];" if with_G else ""}
-  double* q = w;
   casadi_int i, j, j0;
   (void)iw; (void)mem;
-  if (aL) memset(aL, 0, sizeof(double) * N * K);
-  if (aR) memset(aR, 0, sizeof(double) * N * K);
-  if (aa) memset(aa, 0, sizeof(double) * N);
-  if (ac) memset(ac, 0, sizeof(double) * N);
-  if (au) memset(au, 0, sizeof(double) * N);
-  if (av) memset(av, 0, sizeof(double) * N);
-  /* the au, av and aG adjoints (of data, in the GP block) are formed row by row when asked for */
-  {"if (aG) memset(aG, 0, sizeof(double) * N * N);" if with_G else ""}
-  if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
-    const double ui = u[i];
-    const casadi_int j0 = 0, j1 = N, jb = {js};
-    row_exp(L, R, a, c, i, q, jb, j1);
-    {halve}
-    if (au) {{ double sv = 0.0; for (j = jb; j < j1; ++j) sv += v[j] * q[j]; au[i] = ebf * sv; }}
-    if (av) for (j = jb; j < j1; ++j) av[j] += ebf * ui * q[j];
-    {"if (aG) for (j = jb; j < j1; ++j) aG[i * N + j] = -ebf * q[j];" if with_G else ""}
+  if (!(gL || gR || ga || gc)) {{
+    /* the value alone: one pass per row */
+    for (i = 0; i < N; ++i) {{
+      double s = 0.0;
+      const double ui = u[i];
+      const casadi_int j0 = 0, j1 = N, jb = {js};
+      row_exp(L, R, a, c, i, q, jb, j1);
+      {halve}
+      for (j = jb; j < j1; ++j) s += (ui * v[j]{gw}) * q[j];
+      e += s;
+    }}
+    if (res[0]) res[0][0] = {fac} * e;
+    return 0;
   }}
-  /* columns in tiles of TB, so that the tiles of R and adj_R stay in the first-level cache while every
+  /* the value and its derivatives: with g_ij = f w_ij q_ij (f = {fac}), gL_i = sum_j g_ij R_j,
+     gR_j = sum_i g_ij L_i, ga_i = sum_j g_ij, gc_j = sum_i g_ij, e = sum_ij g_ij */
+  if (gL) memset(gL, 0, sizeof(double) * N * K);
+  if (gR) memset(gR, 0, sizeof(double) * N * K);
+  if (ga) memset(ga, 0, sizeof(double) * N);
+  if (gc) memset(gc, 0, sizeof(double) * N);
+  /* columns in tiles of TB, so that the tiles of R and gR stay in the first-level cache while every
      row i passes over them */
   for (j0 = 0; j0 < N; j0 += TB) {{
     const casadi_int j1 = j0 + TB < N ? j0 + TB : N;
@@ -513,17 +501,145 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
       {halve}
       {{ /* two passes over the tile: gcc vectorises each (a single fused pass was not) */
         for (j = jb; j < j1; ++j) {{
-          const double g = ebf * (ui * v[j]{gw}) * q[j];
+          const double g = {fac} * (ui * v[j]{gw}) * q[j];
           {acc_upd}
           sa += g;
           q[j] = g;
         }}
-        if (aR) for (j = jb; j < j1; ++j) {{ const double g = q[j]; {ar_upd} }}
-        if (ac) for (j = jb; j < j1; ++j) ac[j] += q[j];
+        if (gR) for (j = jb; j < j1; ++j) {{ const double g = q[j]; {ar_upd} }}
+        if (gc) for (j = jb; j < j1; ++j) gc[j] += q[j];
       }}
-      if (aL) {{ {acc_store} }}
-      if (aa) aa[i] += sa;
+      if (gL) {{ {acc_store} }}
+      if (ga) ga[i] += sa;
+      e += sa;
     }}
+  }}
+  if (res[0]) res[0][0] = e;
+  return 0;
+}}
+
+/* reverse mode: inputs (L, R, a, c, u, v[, G], the nominal outputs e, gL, gR, ga, gc, then the seeds
+   adj_e, adj_gL, adj_gR, adj_ga, adj_gc), outputs (adj_L, adj_R, adj_a, adj_c, adj_u, adj_v[, adj_G]).
+   adj_L = adj_e gL and so on; the seeds of gL, gR, ga, gc are declared empty (the kernel's callers
+   differentiate e only), as is the nominal e. With q_ij recomputed: adj_u_i = f adj_e sum_j v_j q_ij,
+   adj_v_j = f adj_e sum_i u_i q_ij, adj_G_ji = -f adj_e q_ij */
+EXPORT casadi_int adj1_{name}_n_in(void) {{ return {nin + 10}; }}
+EXPORT casadi_int adj1_{name}_n_out(void) {{ return {nin}; }}
+EXPORT const casadi_int* adj1_{name}_sparsity_in(casadi_int i) {{
+  if (i < {nin}) return {name}_sparsity_in(i);
+  switch (i - {nin}) {{
+    case 0: return sp_11_empty; case 1: case 2: return sp_nk; case 3: case 4: return sp_n1;
+    case 5: return sp_11; case 6: case 7: return sp_nk_empty; case 8: case 9: return sp_n1_empty;
+    default: return 0;
+  }}
+}}
+EXPORT const casadi_int* adj1_{name}_sparsity_out(casadi_int i) {{ return {name}_sparsity_in(i); }}
+EXPORT int adj1_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  *sz_arg = {nin + 10}; *sz_res = {nin}; *sz_iw = 0; *sz_w = N; return 0;
+}}
+EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
+  const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
+  {"const double* G = arg[6];" if with_G else ""}
+  const double *gL = arg[{nin + 1}], *gR = arg[{nin + 2}], *ga = arg[{nin + 3}], *gc = arg[{nin + 4}];
+  const double seed = arg[{nin + 5}] ? arg[{nin + 5}][0] : 0.0;
+  const double ebf = {fac} * seed;
+  double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
+  {"double* aG = res[6];" if with_G else ""}
+  double* q = w;
+  casadi_int i, j;
+  (void)iw; (void)mem;
+  /* CasADi passes null for an input whose values are all structural zeros */
+  if (aL) for (i = 0; i < N * K; ++i) aL[i] = gL ? seed * gL[i] : 0.0;
+  if (aR) for (i = 0; i < N * K; ++i) aR[i] = gR ? seed * gR[i] : 0.0;
+  if (aa) for (i = 0; i < N; ++i) aa[i] = ga ? seed * ga[i] : 0.0;
+  if (ac) for (i = 0; i < N; ++i) ac[i] = gc ? seed * gc[i] : 0.0;
+  if (au) memset(au, 0, sizeof(double) * N);
+  if (av) memset(av, 0, sizeof(double) * N);
+  /* the au, av and aG adjoints (of data, in the GP block) are formed row by row when asked for */
+  {"if (aG) memset(aG, 0, sizeof(double) * N * N);" if with_G else ""}
+  if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
+    const double ui = u[i];
+    const casadi_int j0 = 0, j1 = N, jb = {js};
+    row_exp(L, R, a, c, i, q, jb, j1);
+    {halve}
+    if (au) {{ double sv = 0.0; for (j = jb; j < j1; ++j) sv += v[j] * q[j]; au[i] = ebf * sv; }}
+    if (av) for (j = jb; j < j1; ++j) av[j] += ebf * ui * q[j];
+    {"if (aG) for (j = jb; j < j1; ++j) aG[i * N + j] = -ebf * q[j];" if with_G else ""}
+  }}
+  return 0;
+}}
+"""
+
+
+def _given_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
+    """C source of ``name_given``: the pair sum of :func:`_pair_source` with its value and derivatives
+    given, for a reverse sweep that has them from the forward sweep.
+
+    Inputs (L, R, a, c, u, v[, G], kg), kg = [e; vec(gL); vec(gR); ga; gc] as computed by ``name`` at
+    the same arguments; output e = kg[0]. ``adj1_name_given`` returns adj_e * (gL, gR, ga, gc) for L, R,
+    a, c without touching an exponential; the adjoints of u, v (and G), if asked for, recompute the rows
+    as ``adj1_name`` does. The adjoint of kg is structurally zero.
+    """
+    nin = 7 if with_G else 6
+    P = 1 + 2 * n * K + 2 * n
+    fac = "2.0" if upper else "1.0"
+    js = "(i > j0 ? i : j0)" if upper else "j0"
+    halve = "if (i >= j0 && i < j1) q[i] *= 0.5;" if upper else ""
+    g = f"{name}_given"
+    return f"""
+/* {g}: the pair sum with value and derivatives given (n = {n}, K = {K}) */
+static const casadi_int sp_kg[3] = {{{P}, 1, 1}};
+static const casadi_int sp_kg_empty[4] = {{{P}, 1, 0, 0}};
+EXPORT casadi_int {g}_n_in(void) {{ return {nin + 1}; }}
+EXPORT casadi_int {g}_n_out(void) {{ return 1; }}
+EXPORT const casadi_int* {g}_sparsity_in(casadi_int i) {{ return i < {nin} ? {name}_sparsity_in(i) : (i == {nin} ? sp_kg : 0); }}
+EXPORT const casadi_int* {g}_sparsity_out(casadi_int i) {{ return i == 0 ? sp_11 : 0; }}
+EXPORT int {g}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  *sz_arg = {nin + 1}; *sz_res = 1; *sz_iw = 0; *sz_w = 0; return 0;
+}}
+EXPORT int {g}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
+  (void)iw; (void)w; (void)mem;
+  if (res[0]) res[0][0] = arg[{nin}] ? arg[{nin}][0] : 0.0;
+  return 0;
+}}
+EXPORT casadi_int adj1_{g}_n_in(void) {{ return {nin + 3}; }}
+EXPORT casadi_int adj1_{g}_n_out(void) {{ return {nin + 1}; }}
+EXPORT const casadi_int* adj1_{g}_sparsity_in(casadi_int i) {{
+  if (i <= {nin}) return {g}_sparsity_in(i);
+  return i == {nin + 1} ? sp_11_empty : (i == {nin + 2} ? sp_11 : 0);
+}}
+EXPORT const casadi_int* adj1_{g}_sparsity_out(casadi_int i) {{ return i < {nin} ? {name}_sparsity_in(i) : (i == {nin} ? sp_kg_empty : 0); }}
+EXPORT int adj1_{g}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  *sz_arg = {nin + 3}; *sz_res = {nin + 1}; *sz_iw = 0; *sz_w = N; return 0;
+}}
+EXPORT int adj1_{g}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
+  const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
+  {"const double* G = arg[6];" if with_G else ""}
+  const double* kg = arg[{nin}];
+  const double seed = arg[{nin + 2}] ? arg[{nin + 2}][0] : 0.0;
+  const double ebf = {fac} * seed;
+  const double *gL = kg ? kg + 1 : 0, *gR = kg ? kg + 1 + N * K : 0, *ga = kg ? kg + 1 + 2 * N * K : 0;
+  const double *gc = kg ? kg + 1 + 2 * N * K + N : 0;
+  double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
+  {"double* aG = res[6];" if with_G else ""}
+  double* q = w;
+  casadi_int i, j;
+  (void)iw; (void)mem;
+  if (aL) for (i = 0; i < N * K; ++i) aL[i] = gL ? seed * gL[i] : 0.0;
+  if (aR) for (i = 0; i < N * K; ++i) aR[i] = gR ? seed * gR[i] : 0.0;
+  if (aa) for (i = 0; i < N; ++i) aa[i] = ga ? seed * ga[i] : 0.0;
+  if (ac) for (i = 0; i < N; ++i) ac[i] = gc ? seed * gc[i] : 0.0;
+  if (au) memset(au, 0, sizeof(double) * N);
+  if (av) memset(av, 0, sizeof(double) * N);
+  {"if (aG) memset(aG, 0, sizeof(double) * N * N);" if with_G else ""}
+  if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
+    const double ui = u[i];
+    const casadi_int j0 = 0, j1 = N, jb = {js};
+    row_exp(L, R, a, c, i, q, jb, j1);
+    {halve}
+    if (au) {{ double sv = 0.0; for (j = jb; j < j1; ++j) sv += v[j] * q[j]; au[i] = ebf * sv; }}
+    if (av) for (j = jb; j < j1; ++j) av[j] += ebf * ui * q[j];
+    {"if (aG) for (j = jb; j < j1; ++j) aG[i * N + j] = -ebf * q[j];" if with_G else ""}
   }}
   return 0;
 }}
@@ -558,11 +674,11 @@ def _compile_library(name: str, source: str, flags: tuple[str, ...], settings: C
 
 
 def _pair_name(n: int, K: int, with_G: bool, upper: bool = False) -> str:
-    return f"pilco_pair8_n{n}_k{K}_{'u' if upper else 'g'}{int(with_G)}"
+    return f"pilco_pair9_n{n}_k{K}_{'u' if upper else 'g'}{int(with_G)}"
 
 
 def pair_sum_functions(
-    n: int, K: int, settings: CompileSettings | None = None, *, triangular: bool = False
+    n: int, K: int, settings: CompileSettings | None = None, *, triangular: bool = False, given: bool = False
 ) -> tuple[ca.Function, ca.Function]:
     """Native fused kernels of ``sum_ij (u_i v_j - G_ji) exp(a_i + c_j + L_i . R_j)``, with reverse mode.
 
@@ -570,8 +686,11 @@ def pair_sum_functions(
     tr(iK_a Q)``, ``log Q_ij = a_i + c_j + L_i . R_j``). Formed with matrix operations it creates, per
     pair and step, an (n, n) product, its exponential and, in reverse mode, two more (n, n) by (n, K)
     products; the kernels instead loop over rows i, keep one row of Q (length n) and accumulate
-    everything in the same pass, in O(n) memory. Reverse mode recomputes the row and accumulates the
-    adjoints of L, R, a, c, u, v (and of G, ``-adj_e Q^T``).
+    everything in the same pass, in O(n) memory. The sum is linear in its weights, so its derivatives
+    with respect to L, R, a and c do not depend on the adjoint seed: they are extra outputs, accumulated
+    in the row pass that sums e (one exponential per term), and the reverse mode only scales them by
+    the seed. An evaluation that needs the value alone skips them. The adjoints of the data u, v (and
+    of G, ``-adj_e Q^T``), when asked for, recompute the rows.
 
     Parameters
     ----------
@@ -585,13 +704,24 @@ def pair_sum_functions(
         the arguments keep ``log Q`` and ``G`` symmetric and ``u = v``, as on the diagonal pairs of the
         GP block (L = Z_a W, R = Z_a, a - c constant, W symmetric); its partial derivatives are those of
         the triangle sum.
+    given : bool
+        Return instead the kernels' ``_given`` twins ``(L, R, a, c, u, v[, G], kg) -> e``, which take the
+        value and derivatives from ``kg = [e; vec(gL); vec(gR); ga; gc]`` (length ``1 + 2 n K + 2 n``,
+        the outputs of the kernel at the same arguments) and whose reverse mode scales them by the seed:
+        a reverse sweep that recorded ``kg`` in its forward sweep differentiates the pair sum without a
+        single exponential.
 
     Returns
     -------
-    off_diagonal : casadi.Function ``(L (n, K), R (n, K), a (n, 1), c (n, 1), u (n, 1), v (n, 1)) -> e
-        (1, 1)``, G = 0
-    diagonal : casadi.Function ``(L, R, a, c, u, v, G (n, n)) -> e``; G enters transposed (it is read by
-        rows, contiguously), which is G itself for the symmetric ``iK`` blocks of a GP
+    off_diagonal : casadi.Function ``(L (n, K), R (n, K), a (n, 1), c (n, 1), u (n, 1), v (n, 1)) -> (e
+        (1, 1), gL (n, K), gR (n, K), ga (n, 1), gc (n, 1))``, G = 0, where ``gL`` ... ``gc`` are the
+        partial derivatives of e with respect to L, R, a, c. A graph uses e (output 0); its reverse mode
+        reads the other outputs of the same call, so they are computed only by the evaluations of a
+        reverse sweep (in the row pass that sums e), never by one that needs e alone. Their own
+        adjoints are structurally zero: differentiate e, not them.
+    diagonal : casadi.Function ``(L, R, a, c, u, v, G (n, n)) -> (e, gL, gR, ga, gc)``; G enters
+        transposed (it is read by rows, contiguously), which is G itself for the symmetric ``iK`` blocks
+        of a GP
 
     Raises
     ------
@@ -602,9 +732,11 @@ def pair_sum_functions(
     for label, value in (("n", n), ("K", K)):
         if isinstance(value, bool) or int(value) != value or value < 1:
             raise ValueError(f"{label}: expected a positive integer, got {value!r}")
+    if not isinstance(given, bool):
+        raise ValueError(f"given: expected True or False, got {given!r}")
     out = []
     for with_G, upper in ((False, False), (True, bool(triangular))):
         name = _pair_name(int(n), int(K), with_G, upper)
         lib = _compile_library(name, _pair_source(name, int(n), int(K), with_G, upper), _PAIR_FLAGS, settings)
-        out.append(ca.external(name, str(lib)))
+        out.append(ca.external(name + "_given" if given else name, str(lib)))
     return out[0], out[1]

@@ -257,7 +257,11 @@ def _gp_moments_graph(
     """The graph of :func:`gp_moments_function`; ``pair_sum(L, R, a, c, u, v, G)`` (None: formed with
     MX matrix operations, :func:`_pair_sum_mx`) computes ``sum_ij (u_i v_j - G_ij) exp(a_i + c_j + L_i .
     R_j)`` for each output pair, ``G`` being None off the diagonal (a symmetric iK block on it). A fused
-    native kernel can be passed instead (see :func:`pilco_casadi.compiled.pair_sum_functions`)."""
+    native kernel can be passed instead (see :func:`pilco_casadi.compiled.pair_sum_functions`).
+
+    A ``pair_sum`` object may also have methods ``extra_inputs()`` and ``extra_outputs()``, each giving
+    a list of (name, MX) appended to the Function's inputs or outputs (read after the pair sums are
+    formed): so a pair sum can take recorded values in or give intermediate values out."""
     pair_sum = _pair_sum_mx if pair_sum is None else pair_sum
     m = ca.MX.sym("m", D, 1)
     s = ca.MX.sym("s", D, D)
@@ -321,7 +325,15 @@ def _gp_moments_graph(
     if model_uncertainty:
         inputs.append(iK)
         names.append("iK")
-    return ca.Function(name, inputs, [M, S, C, V], names, ["M", "S", "C", "V"])
+    extra_in = list(pair_sum.extra_inputs()) if hasattr(pair_sum, "extra_inputs") else []
+    extra_out = list(pair_sum.extra_outputs()) if hasattr(pair_sum, "extra_outputs") else []
+    return ca.Function(
+        name,
+        inputs + [x for _, x in extra_in],
+        [M, S, C, V] + [x for _, x in extra_out],
+        names + [k for k, _ in extra_in],
+        ["M", "S", "C", "V"] + [k for k, _ in extra_out],
+    )
 
 
 @functools.lru_cache(maxsize=32)

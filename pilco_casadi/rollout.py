@@ -125,12 +125,13 @@ def _policy_beta(st: Structure, centres: ca.MX, targets: ca.MX, log_ell: ca.MX) 
 
 def _step_expressions(
     st: Structure, m: ca.MX, s: ca.MX, gp_data: dict[str, ca.MX], centres: ca.MX, pbeta: ca.MX, log_ell: ca.MX,
-    u_max: ca.MX, gp_block: ca.Function | None = None,
+    u_max: ca.MX, gp_block: ca.Function | None = None, kernel: ca.MX | None = None,
 ) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
     """One PILCO step on symbolic arguments, every block inlined; the policy's ``pbeta`` is given.
 
     ``gp_block`` is the dynamics GP's moment Function (default: ``moments.gp_moments_function``; see
-    :func:`_gp_block` for the one with fused native pair kernels).
+    :func:`_gp_block` for the one with fused native pair kernels). ``kernel`` is the block's input of
+    recorded pair sums, when it has one (``_gp_block(..., "given")``).
 
     Returns (m_next (Dx, 1), s_next (Dx, Dx), u_mean (U, 1), u_cov (U, U)), the quantities of
     :func:`step_function` (same operations in the same order, so the same numbers).
@@ -160,11 +161,14 @@ def _step_expressions(
     gi = gp_input_index(st)
     if gp_block is None:
         gp_block = _moments._cached_gp_moments(st.n, st.Dgp, Dx, True)
-    gp = _inline(gp_block, m=mz[gi], s=sz[gi, gi], **gp_data)
+    gp_args = dict(gp_data) if kernel is None else dict(gp_data, kernel=kernel)
+    gp = _inline(gp_block, m=mz[gi], s=sz[gi, gi], **gp_args)
     c_x_d = ca.mtimes(sz[:Dx, gi], gp["V"])  # cov[x, Delta]; x is the head of xa
     m_next = m + gp["M"]
     s_next = s + gp["S"] + c_x_d + c_x_d.T
     s_next = 0.5 * (s_next + s_next.T)
+    if "kernel" in gp:  # a recording block: its record travels with the step's outputs
+        return m_next, s_next, u_mean, u_cov, gp["kernel"]
     return m_next, s_next, u_mean, u_cov
 
 
@@ -206,41 +210,97 @@ def step_function(structure: Structure) -> ca.Function:
     )
 
 
+class _RecordedPairSums:
+    """Pair sums in the native kernels that also give out their derivatives: after the block is
+    formed, ``extra_outputs()`` is the record ``kernel``, one ``[e; vec(gL); vec(gR); ga; gc]`` per pair
+    sum in the order the block forms them."""
+
+    def __init__(self, off: ca.Function, diag: ca.Function):
+        self.off, self.diag, self.parts = off, diag, []
+
+    def __call__(self, L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
+        e, gL, gR, ga, gc = self.off(L, R, a, c, u, v) if G is None else self.diag(L, R, a, c, u, v, G)
+        self.parts.append(ca.vertcat(e, ca.vec(gL), ca.vec(gR), ga, gc))
+        return e
+
+    def extra_outputs(self) -> list[tuple[str, ca.MX]]:
+        return [("kernel", ca.vertcat(*self.parts))]
+
+
+class _GivenPairSums:
+    """Pair sums read from a record of :class:`_RecordedPairSums` (the block's extra input ``kernel``),
+    in the same order; their reverse mode scales the recorded derivatives."""
+
+    def __init__(self, off: ca.Function, diag: ca.Function, n: int, K: int, n_pairs: int):
+        self.off, self.diag, self.size = off, diag, 1 + 2 * n * K + 2 * n
+        self.kernel = _sym("kernel", n_pairs * self.size)
+        self.k = 0
+
+    def __call__(self, L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
+        kg = self.kernel[self.k * self.size : (self.k + 1) * self.size]
+        self.k += 1
+        return self.off(L, R, a, c, u, v, kg) if G is None else self.diag(L, R, a, c, u, v, G, kg)
+
+    def extra_inputs(self) -> list[tuple[str, ca.MX]]:
+        return [("kernel", self.kernel)]
+
+
+def _kernel_record_size(st: Structure) -> int:
+    """Length of one step's record of pair sums (see :class:`_RecordedPairSums`)."""
+    return st.Dx * (st.Dx + 1) // 2 * (1 + 2 * st.n * st.Dgp + 2 * st.n)
+
+
 @functools.lru_cache(maxsize=32)
-def _gp_block(structure: Structure, fused_dir: str | None) -> ca.Function | None:
+def _gp_block(structure: Structure, fused_dir: str | None, mode: str = "value") -> ca.Function | None:
     """The dynamics GP moment block: None (the MX graph of ``moments.gp_moments_function``) when
     ``fused_dir`` is None, else the same block whose output-pair sums run in the native kernels of
-    :func:`pilco_casadi.compiled.pair_sum_functions`, compiled into (and cached in) ``fused_dir``."""
+    :func:`pilco_casadi.compiled.pair_sum_functions`, compiled into (and cached in) ``fused_dir``.
+
+    ``mode`` "value": the block of ``moments.gp_moments_function``. "record": it has the further output
+    ``kernel``, every pair sum with its derivatives (:class:`_RecordedPairSums`). "given": it has the
+    further input ``kernel`` and reads its pair sums from it (:class:`_GivenPairSums`): the value is
+    then that of the record, and the reverse mode costs O(n) per pair instead of O(n^2) exponentials."""
     if fused_dir is None:
         return None
     from .compiled import CompileSettings, pair_sum_functions
 
     st = structure
+    settings = CompileSettings(cache_dir=fused_dir)
     # the diagonal pairs have symmetric log Q, iK_a and u = v = beta_a: their triangle suffices
-    off, diag = pair_sum_functions(st.n, st.Dgp, CompileSettings(cache_dir=fused_dir), triangular=True)
-
-    def pair_sum(L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
-        return off(L, R, a, c, u, v) if G is None else diag(L, R, a, c, u, v, G)
-
-    return _moments._gp_moments_graph(st.n, st.Dgp, st.Dx, True, "gp_moments_fused", pair_sum)
+    off, diag = pair_sum_functions(st.n, st.Dgp, settings, triangular=True, given=mode == "given")
+    if mode == "value":
+        def pair_sum(L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
+            # the value e; the kernel's other outputs (derivatives of e) feed its reverse mode only
+            return (off(L, R, a, c, u, v) if G is None else diag(L, R, a, c, u, v, G))[0]
+    elif mode == "record":
+        pair_sum = _RecordedPairSums(off, diag)
+    elif mode == "given":
+        pair_sum = _GivenPairSums(off, diag, st.n, st.Dgp, st.Dx * (st.Dx + 1) // 2)
+    else:
+        raise ValueError(f"mode: expected 'value', 'record' or 'given', got {mode!r}")
+    return _moments._gp_moments_graph(st.n, st.Dgp, st.Dx, True, f"gp_moments_fused_{mode}", pair_sum)
 
 
 @functools.lru_cache(maxsize=32)
-def _step_core_function(structure: Structure, fused_dir: str | None = None) -> ca.Function:
+def _step_core_function(structure: Structure, fused_dir: str | None = None, record: bool = False) -> ca.Function:
     """The step with the policy's beta as an input: (m, s, X, beta, log_hyp, iK, centres, pbeta, log_ell,
-    u_max) -> (m_next, s_next, u_mean, u_cov). The horizon solves pbeta once and calls this T times."""
+    u_max) -> (m_next, s_next, u_mean, u_cov). The horizon solves pbeta once and calls this T times.
+
+    With ``record`` (and ``fused_dir``) a further output ``kernel`` holds the step's pair sums with their
+    derivatives, for :func:`_step_vjp_function` with ``given``."""
     st = structure
     m, s = _sym("m", st.Dx), _sym("s", st.Dx, st.Dx)
     gp = _gp_symbols(st)
     centres, pbeta = _sym("centres", st.nc, st.Dpi), _sym("pbeta", st.nc, st.U)
     log_ell, u_max = _sym("log_ell", st.U, st.Dpi), _sym("u_max", st.U)
-    outs = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max, _gp_block(st, fused_dir))
+    block = _gp_block(st, fused_dir, "record" if record and fused_dir is not None else "value")
+    outs = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max, block)
     return ca.Function(
         "pilco_step_core",
         [m, s, *gp.values(), centres, pbeta, log_ell, u_max],
         list(outs),
         ["m", "s", *gp, "centres", "pbeta", "log_ell", "u_max"],
-        ["m_next", "s_next", "u_mean", "u_cov"],
+        ["m_next", "s_next", "u_mean", "u_cov", "kernel"][: len(outs)],
     )
 
 
@@ -255,7 +315,7 @@ def _split_state_policy(st: Structure, z: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX, c
 
 
 @functools.lru_cache(maxsize=32)
-def _step_vjp_function(structure: Structure, fused_dir: str | None = None) -> ca.Function:
+def _step_vjp_function(structure: Structure, fused_dir: str | None = None, given: bool = False) -> ca.Function:
     """Reverse-mode product of one step: the adjoints of (m, s, centres, pbeta, log_ell) given those of
     (m_next, s_next).
 
@@ -263,6 +323,11 @@ def _step_vjp_function(structure: Structure, fused_dir: str | None = None) -> ca
     ``adj_m`` (Dx, 1), ``adj_s`` (Dx, Dx); output ``adj_z`` (len(z), 1). Only the adjoints with respect to
     ``z`` are formed (none of X, beta, iK); the step's forward pass is recomputed inside, so the horizon
     keeps one step's intermediates at a time.
+
+    With ``given`` (and ``fused_dir``) a further input ``kernel`` is the record of the same step's pair
+    sums (output ``kernel`` of ``_step_core_function(..., record=True)`` at the same arguments), and the
+    dynamics GP's pair sums are read from it instead of recomputed: their reverse mode then scales the
+    recorded derivatives, and no O(n^2) exponential is formed.
     """
     st = structure
     nz = st.Dx + st.Dx**2 + st.nc * st.Dpi + st.nc * st.U + st.U * st.Dpi
@@ -271,13 +336,17 @@ def _step_vjp_function(structure: Structure, fused_dir: str | None = None) -> ca
     gp = _gp_symbols(st)
     u_max = _sym("u_max", st.U)
     adj_m, adj_s = _sym("adj_m", st.Dx), _sym("adj_s", st.Dx, st.Dx)
-    m_next, s_next, _, _ = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max, _gp_block(st, fused_dir))
+    given = given and fused_dir is not None
+    kernel = _sym("kernel", _kernel_record_size(st)) if given else None
+    block = _gp_block(st, fused_dir, "given" if given else "value")
+    m_next, s_next, _, _ = _step_expressions(st, m, s, gp, centres, pbeta, log_ell, u_max, block, kernel)
     adj_z = ca.jtimes(ca.vertcat(m_next, ca.vec(s_next)), z, ca.vertcat(adj_m, ca.vec(adj_s)), True)
+    extra = [kernel] if given else []
     return ca.Function(
         "pilco_step_vjp",
-        [z, *gp.values(), u_max, adj_m, adj_s],
+        [z, *gp.values(), u_max, adj_m, adj_s, *extra],
         [adj_z],
-        ["z", *gp, "u_max", "adj_m", "adj_s"],
+        ["z", *gp, "u_max", "adj_m", "adj_s", *(["kernel"] if given else [])],
         ["adj_z"],
     )
 
@@ -394,6 +463,9 @@ def value_function(structure: Structure) -> ca.Function:
     t = T - 1 down to 0, accumulating the adjoints of the policy's centres, beta and length-scales; the
     policy's beta solve is differentiated once at the end. Each backward call recomputes its step's
     forward pass (checkpointing: memory of one step, not of T), and no adjoint of the GP data is formed.
+    With the native pair kernels (:func:`pilco_casadi.compiled.fast_value_function`) the forward pass
+    also records each step's pair sums with their derivatives (O(n E^2 D) numbers per step), so the
+    backward calls recompute everything but those O(n^2) sums.
     """
     return _value_function(structure, None)
 
@@ -403,8 +475,11 @@ def _value_function(structure: Structure, fused_dir: str | None) -> ca.Function:
     """:func:`value_function`, with the dynamics GP's pair sums in native kernels when ``fused_dir`` is
     given (see :func:`_gp_block`)."""
     st = structure
-    step = _step_core_function(st, fused_dir)
-    vjp = _step_vjp_function(st, fused_dir)
+    # with the kernels, the forward sweep records every pair sum with its derivatives (the same row
+    # pass), and the backward sweep reads them: one exponential per pair-sum term and evaluation
+    fused = fused_dir is not None
+    step = _step_core_function(st, fused_dir, record=fused)
+    vjp = _step_vjp_function(st, fused_dir, given=fused)
     cost = _state_cost_function(st.Dx, st.angles)
     stage_grad = _stage_gradient_function(st.Dx, st.angles)
     shape = _policy.RBFPolicyShape(st.Dpi, st.U, st.nc)
@@ -418,11 +493,14 @@ def _value_function(structure: Structure, fused_dir: str | None) -> ca.Function:
 
     ms = [sym["mu0"]]
     ss = [0.5 * (sym["S0"] + sym["S0"].T)]
+    records: list[ca.MX] = []
     J = 0
     for _ in range(st.T):
         out = step(m=ms[-1], s=ss[-1], **gp, centres=centres, pbeta=pbeta, log_ell=log_ell, u_max=u_max)
         ms.append(out["m_next"])
         ss.append(out["s_next"])
+        if fused:
+            records.append(out["kernel"])
         c_mean, c_var = cost(ms[-1], ss[-1], target, W)
         J = J + _stage_value(c_mean, c_var, b)
 
@@ -435,7 +513,8 @@ def _value_function(structure: Structure, fused_dir: str | None) -> ca.Function:
     adj_pol = 0
     for t in range(st.T - 1, -1, -1):
         z = ca.vertcat(ms[t], ca.vec(ss[t]), ca.vec(centres), ca.vec(pbeta), ca.vec(log_ell))
-        adj_z = vjp(z=z, **gp, u_max=u_max, adj_m=adj_m, adj_s=adj_s)["adj_z"]
+        given = {"kernel": records[t]} if fused else {}
+        adj_z = vjp(z=z, **gp, u_max=u_max, adj_m=adj_m, adj_s=adj_s, **given)["adj_z"]
         adj_pol = adj_pol + adj_z[pz:]
         adj_m, adj_s = adj_z[: st.Dx], ca.reshape(adj_z[st.Dx : pz], st.Dx, st.Dx)
         if t > 0:

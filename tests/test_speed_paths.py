@@ -208,7 +208,7 @@ def test_pair_kernel_value_and_every_adjoint_equal_the_mx_graph(tmp_path, with_G
     keys = ["L", "R", "a", "c", "u", "v"] + (["G"] if with_G else [])
     sym = {k: ca.MX.sym(k, *np.shape(vals[k])) for k in keys}
     args = [sym[k] for k in keys]
-    e_k = (diag if with_G else off)(*args)
+    e_k = (diag if with_G else off)(*args)[0]
     # the kernel reads G by rows, i.e. sums (u_i v_j - G_ji) q_ij: the same value for the symmetric iK of
     # a GP, and the gradient with respect to G is that of G^T in the MX formula
     e_m = _pair_sum_mx(*args[:6], sym["G"].T if with_G else None)
@@ -239,7 +239,7 @@ def test_triangular_pair_kernel_equals_the_full_sum_on_symmetric_arguments(tmp_p
     Gs = rng.normal(size=(n, n))
     Gs = ca.DM(Gs + Gs.T)
     args = (ca.mtimes(Z, Ws), Z, c + k0, c, u, u)
-    e_t = tri(*args, Gs)
+    e_t = tri(*args, Gs)[0]
     e_f = _pair_sum_mx(*args, Gs)
     wrt = ca.vertcat(ca.vec(Z), ca.vec(Wm), c, k0, u)
     F = ca.Function("tri_check", [Z, Wm, c, k0, u], [e_t, e_f, ca.gradient(e_t, wrt), ca.gradient(e_f, wrt)])
@@ -258,12 +258,65 @@ def test_triangular_pair_kernel_equals_the_full_sum_on_symmetric_arguments(tmp_p
     e_tri_mx = ca.sum1(ca.sum2(mask * (ca.mtimes(uu, vv.T) - G.T) * Q))
     gen = [L, R, a, cc, uu, vv, G]
     wrt = ca.vertcat(*[ca.vec(x) for x in gen])
-    H = ca.Function("tri_general", gen, [tri(*gen), e_tri_mx, ca.gradient(tri(*gen), wrt), ca.gradient(e_tri_mx, wrt)])
+    e_tri = tri(*gen)[0]
+    H = ca.Function("tri_general", gen, [e_tri, e_tri_mx, ca.gradient(e_tri, wrt), ca.gradient(e_tri_mx, wrt)])
     gvals = [0.4 * rng.normal(size=(n, K)), 0.4 * rng.normal(size=(n, K))] + [
         0.3 * rng.normal(size=(n, 1)) for _ in range(4)] + [rng.normal(size=(n, n))]
     h1, h2, d1, d2 = (np.asarray(x) for x in H(*gvals))
     assert h1.item() == pytest.approx(h2.item(), rel=1e-12)
     np.testing.assert_allclose(d1, d2, rtol=1e-11, atol=1e-12 * np.abs(d2).max())
+
+
+@pytest.mark.parametrize("with_G", [False, True])
+def test_pair_kernel_derivative_outputs_and_given_twin_equal_the_mx_graph(tmp_path, with_G):
+    from pilco_casadi.compiled import pair_sum_functions
+    from pilco_casadi.moments import _pair_sum_mx
+
+    n, K = 11, 4
+    kernels = pair_sum_functions(n, K, CompileSettings(cache_dir=tmp_path), triangular=True)
+    givens = pair_sum_functions(n, K, CompileSettings(cache_dir=tmp_path), triangular=True, given=True)
+    kernel, given = kernels[int(with_G)], givens[int(with_G)]
+    rng = np.random.default_rng(21)
+    Zs, Ws = 0.4 * rng.normal(size=(n, K)), rng.normal(size=(K, K))
+    Ws = 0.2 * (Ws + Ws.T)
+    cvec = 0.3 * rng.normal(size=(n, 1))
+    u = rng.normal(size=(n, 1))
+    Gs = rng.normal(size=(n, n))
+    Gs = Gs + Gs.T
+    # symmetric arguments on the diagonal (the triangle kernel), general ones off it
+    if with_G:
+        vals = [Zs @ Ws, Zs, cvec + 0.1, cvec, u, u, Gs]
+    else:
+        vals = [0.4 * rng.normal(size=(n, K)), Zs, cvec, 0.3 * rng.normal(size=(n, 1)), u, rng.normal(size=(n, 1))]
+    keys = ["L", "R", "a", "c", "u", "v", "G"][: len(vals)]
+    sym = [ca.MX.sym(k, *np.shape(x)) for k, x in zip(keys, vals)]
+    e, gL, gR, ga, gc = kernel(*sym)
+    if with_G:  # the triangle kernel's partial derivatives are those of the triangle sum
+        L, R, a, c, uu, vv, G = sym
+        mask = ca.DM(np.triu(2.0 * np.ones((n, n)), 1) + np.eye(n))
+        Q = ca.exp(ca.mtimes(L, R.T) + ca.repmat(a, 1, n) + ca.repmat(c.T, n, 1))
+        e_m = ca.sum1(ca.sum2(mask * (ca.mtimes(uu, vv.T) - G.T) * Q))
+    else:
+        e_m = _pair_sum_mx(*sym, None)
+    wrt = [sym[0], sym[1], sym[2], sym[3]]
+    F = ca.Function("derivs", sym, [e, gL, gR, ga, gc, e_m, *(ca.reshape(ca.gradient(e_m, x), x.shape) for x in wrt)])
+    out = [np.asarray(x) for x in F(*vals)]
+    assert out[0].item() == pytest.approx(out[5].item(), rel=1e-13)
+    for got, want in zip(out[1:5], out[6:10]):  # the derivative outputs are the partial derivatives
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-13 * np.abs(want).max())
+    # the given twin: the recorded value, the recorded derivatives times the seed, and the data
+    # adjoints (u, v, G) recomputed
+    kg = ca.MX.sym("kg", 1 + 2 * n * K + 2 * n)
+    e_g = given(*sym, kg)
+    seed = 1.7
+    all_wrt = ca.vertcat(*[ca.vec(x) for x in sym])
+    Fg = ca.Function("given", [*sym, kg], [e_g, ca.jtimes(e_g, all_wrt, ca.DM(seed), True),
+                                            ca.jtimes(e_m, all_wrt, ca.DM(seed), True)])
+    record = np.concatenate([out[0].ravel(), out[1].ravel(order="F"), out[2].ravel(order="F"), out[3].ravel(),
+                             out[4].ravel()])
+    eg, adj_g, adj_m = (np.asarray(x) for x in Fg(*vals, record))
+    assert eg.item() == out[0].item()
+    np.testing.assert_allclose(adj_g, adj_m, rtol=1e-12, atol=1e-13 * np.abs(adj_m).max())
 
 
 def test_loading_the_kernels_keeps_subnormal_arithmetic(tmp_path):
