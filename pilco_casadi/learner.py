@@ -463,15 +463,26 @@ def learn(
                     if n_eval % 10 == 0:
                         say(f"    policy search: {n_eval:4d} evaluations, J = {v:9.4f}, best {best:9.4f}")
 
+                restart = ""
                 try:
                     res = minimise(fun, theta, settings.search, callback=progress)
-                except ValueError as exc:  # not finite at the current policy: keep it, gather more data
-                    search = dict(search_wall_s=0.0, search_iterations=0,
-                                  search_message=f"skipped, the current policy is kept: {exc}")
-                    say(f"  policy search skipped, the current policy is kept: {exc}")
-                else:
+                except ValueError as exc:
+                    # not finite at the current policy (e.g. the new model predicts NaN there): start once
+                    # from a fresh initial policy; if that fails too, keep the policy and gather more data
+                    say(f"  policy search cannot start at the current policy ({exc}); trying a fresh initial policy")
+                    try:
+                        res = minimise(fun, _initial_policy(scenario, rng), settings.search, callback=progress)
+                        restart = f"restarted from a fresh initial policy ({exc}): "
+                    except ValueError:
+                        res = None
+                    if res is None:
+                        search = dict(search_wall_s=0.0, search_iterations=0,
+                                      search_message=f"skipped, the current policy is kept: {exc}")
+                        say(f"  policy search skipped, the current policy is kept: {exc}")
+                if res is not None:
                     theta = res.theta
-                    search = dict(search_wall_s=res.wall_s, search_iterations=res.n_iter, search_message=res.message)
+                    search = dict(search_wall_s=res.wall_s, search_iterations=res.n_iter,
+                                  search_message=restart + res.message)
                     say(f"  policy search: J {res.initial_value:.3f} -> {res.value:.3f} in {res.n_iter} iterations "
                         f"({res.n_eval} evaluations, {res.wall_s:.1f} s): {res.message}")
                 pred = _rollout.horizon_function(structure)(

@@ -330,6 +330,31 @@ def test_a_policy_search_that_cannot_start_keeps_the_current_policy(monkeypatch,
     np.testing.assert_array_equal(result.theta, learner._initial_policy(sc, np.random.default_rng(st_.seed)))
 
 
+def test_a_policy_search_that_cannot_start_restarts_from_a_fresh_initial_policy(monkeypatch, tmp_path):
+    # the objective is not finite at the current policy only (as when a new model predicts NaN there):
+    # the learner searches from a fresh initial policy instead, and says so in the record
+    import pilco_casadi.learner as learner
+
+    real = learner.minimise
+    starts = []
+
+    def refuses_the_current_policy(fun, theta0, settings=None, **kw):
+        starts.append(np.array(theta0))
+        if len(starts) % 2 == 1:  # the first start of every search: the current policy
+            return real(lambda th: (math.nan, fun(th)[1]), theta0, settings, **kw)
+        return real(fun, theta0, settings, **kw)
+
+    monkeypatch.setattr(learner, "minimise", refuses_the_current_policy)
+    sc, st_ = short_run()
+    result = learn(sc, st_, tmp_path, log=None, plots=False)
+    assert len(starts) == 4  # two learned trials, each a refused start and a fresh one
+    assert not np.array_equal(starts[0], starts[1])  # the second start is a new draw
+    assert all(r.search_message.startswith("restarted from a fresh initial policy (theta0")
+               for r in result.trials[1:])
+    assert all(r.search_iterations > 0 for r in result.trials[1:])
+    assert np.all(np.isfinite(result.theta))
+
+
 # -- faults: GP training --------------------------------------------------------------------------------
 
 
