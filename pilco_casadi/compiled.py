@@ -415,7 +415,6 @@ def _kernel_source(name: str, n: int, K: int, with_G: bool, upper: bool = False)
     acc_upd = " ".join(f"s{k} += g * R[j + {k} * N];" for k in range(K))
     acc_store = " ".join(f"gL[i + {k} * N] += s{k};" for k in range(K))
     ar_upd = " ".join(f"gR[j + {k} * N] += g * l{k};" for k in range(K))
-    empty_nk = "{N, K, " + ", ".join(["0"] * (K + 1)) + "}"
     return f"""/* fused pair sum of the GP moment block: {name}
    (n = {n}, K = {K}, G: {int(with_G)}, upper triangle: {int(upper)}) */
 #include <math.h>
@@ -430,10 +429,8 @@ static const casadi_int sp_nk[3] = {{N, K, 1}};
 static const casadi_int sp_n1[3] = {{N, 1, 1}};
 static const casadi_int sp_nn[3] = {{N, N, 1}};
 static const casadi_int sp_11[3] = {{1, 1, 1}};
-/* structurally empty: (1, 1), (N, K) and (N, 1) with no entry; CasADi need not provide these inputs */
+/* structurally empty (1, 1): CasADi need not provide this input */
 static const casadi_int sp_11_empty[4] = {{1, 1, 0, 0}};
-static const casadi_int sp_nk_empty[{K + 3}] = {empty_nk};
-static const casadi_int sp_n1_empty[4] = {{N, 1, 0, 0}};
 
 /* row i: q_j = exp(a_i + c_j + L_i . R_j); the K terms are written out so that one pass over j keeps
    them in registers */
@@ -520,16 +517,17 @@ EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, i
 
 /* reverse mode: inputs (L, R, a, c, u, v[, G], the nominal outputs e, gL, gR, ga, gc, then the seeds
    adj_e, adj_gL, adj_gR, adj_ga, adj_gc), outputs (adj_L, adj_R, adj_a, adj_c, adj_u, adj_v[, adj_G]).
-   adj_L = adj_e gL and so on; the seeds of gL, gR, ga, gc are declared empty (the kernel's callers
-   differentiate e only), as is the nominal e. With q_ij recomputed: adj_u_i = f adj_e sum_j v_j q_ij,
-   adj_v_j = f adj_e sum_i u_i q_ij, adj_G_ji = -f adj_e q_ij */
+   adj_L = adj_e gL and so on; the nominal e is declared empty (not read). gL, gR, ga, gc have no
+   derivatives here: a nonzero seed of one of them fails the evaluation (return 1) instead of giving a
+   wrong zero. With q_ij recomputed: adj_u_i = f adj_e sum_j v_j q_ij, adj_v_j = f adj_e sum_i u_i q_ij,
+   adj_G_ji = -f adj_e q_ij */
 EXPORT casadi_int adj1_{name}_n_in(void) {{ return {nin + 10}; }}
 EXPORT casadi_int adj1_{name}_n_out(void) {{ return {nin}; }}
 EXPORT const casadi_int* adj1_{name}_sparsity_in(casadi_int i) {{
   if (i < {nin}) return {name}_sparsity_in(i);
   switch (i - {nin}) {{
     case 0: return sp_11_empty; case 1: case 2: return sp_nk; case 3: case 4: return sp_n1;
-    case 5: return sp_11; case 6: case 7: return sp_nk_empty; case 8: case 9: return sp_n1_empty;
+    case 5: return sp_11; case 6: case 7: return sp_nk; case 8: case 9: return sp_n1;
     default: return 0;
   }}
 }}
@@ -548,7 +546,12 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
   double* q = w;
   casadi_int i, j;
   (void)iw; (void)mem;
-  /* CasADi passes null for an input whose values are all structural zeros */
+  for (i = {nin + 6}; i < {nin + 10}; ++i) if (arg[i]) {{  /* seeds of gL, gR, ga, gc: zero, or fail */
+    const casadi_int len = i < {nin + 8} ? N * K : N;
+    for (j = 0; j < len; ++j) if (arg[i][j] != 0.0) return 1;
+  }}
+  /* the recorded derivatives must be there when their adjoints are asked for */
+  if ((aL && !gL) || (aR && !gR) || (aa && !ga) || (ac && !gc)) return 1;
   if (aL) for (i = 0; i < N * K; ++i) aL[i] = gL ? seed * gL[i] : 0.0;
   if (aR) for (i = 0; i < N * K; ++i) aR[i] = gR ? seed * gR[i] : 0.0;
   if (aa) for (i = 0; i < N; ++i) aa[i] = ga ? seed * ga[i] : 0.0;
@@ -572,13 +575,14 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
 
 
 def _given_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
-    """C source of ``name_given``: the pair sum of :func:`_pair_source` with its value and derivatives
+    """C source of ``name_given``: the pair sum of :func:`_kernel_source` with its value and derivatives
     given, for a reverse sweep that has them from the forward sweep.
 
     Inputs (L, R, a, c, u, v[, G], kg), kg = [e; vec(gL); vec(gR); ga; gc] as computed by ``name`` at
     the same arguments; output e = kg[0]. ``adj1_name_given`` returns adj_e * (gL, gR, ga, gc) for L, R,
     a, c without touching an exponential; the adjoints of u, v (and G), if asked for, recompute the rows
-    as ``adj1_name`` does. The adjoint of kg is structurally zero.
+    as ``adj1_name`` does. The adjoint of kg is that of e = kg[0]: the seed in its first entry. The
+    record must come from the kernel at the same arguments; ``name_given`` cannot check that.
     """
     nin = 7 if with_G else 6
     P = 1 + 2 * n * K + 2 * n
@@ -589,7 +593,6 @@ def _given_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) 
     return f"""
 /* {g}: the pair sum with value and derivatives given (n = {n}, K = {K}) */
 static const casadi_int sp_kg[3] = {{{P}, 1, 1}};
-static const casadi_int sp_kg_empty[4] = {{{P}, 1, 0, 0}};
 EXPORT casadi_int {g}_n_in(void) {{ return {nin + 1}; }}
 EXPORT casadi_int {g}_n_out(void) {{ return 1; }}
 EXPORT const casadi_int* {g}_sparsity_in(casadi_int i) {{ return i < {nin} ? {name}_sparsity_in(i) : (i == {nin} ? sp_kg : 0); }}
@@ -608,7 +611,7 @@ EXPORT const casadi_int* adj1_{g}_sparsity_in(casadi_int i) {{
   if (i <= {nin}) return {g}_sparsity_in(i);
   return i == {nin + 1} ? sp_11_empty : (i == {nin + 2} ? sp_11 : 0);
 }}
-EXPORT const casadi_int* adj1_{g}_sparsity_out(casadi_int i) {{ return i < {nin} ? {name}_sparsity_in(i) : (i == {nin} ? sp_kg_empty : 0); }}
+EXPORT const casadi_int* adj1_{g}_sparsity_out(casadi_int i) {{ return i < {nin} ? {name}_sparsity_in(i) : (i == {nin} ? sp_kg : 0); }}
 EXPORT int adj1_{g}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
   *sz_arg = {nin + 3}; *sz_res = {nin + 1}; *sz_iw = 0; *sz_w = N; return 0;
 }}
@@ -625,6 +628,8 @@ EXPORT int adj1_{g}(const double** arg, double** res, casadi_int* iw, double* w,
   double* q = w;
   casadi_int i, j;
   (void)iw; (void)mem;
+  if ((aL || aR || aa || ac) && !kg) return 1;  /* the record must be there */
+  if (res[{nin}]) {{ memset(res[{nin}], 0, sizeof(double) * {P}); res[{nin}][0] = seed; }}
   if (aL) for (i = 0; i < N * K; ++i) aL[i] = gL ? seed * gL[i] : 0.0;
   if (aR) for (i = 0; i < N * K; ++i) aR[i] = gR ? seed * gR[i] : 0.0;
   if (aa) for (i = 0; i < N; ++i) aa[i] = ga ? seed * ga[i] : 0.0;
@@ -717,8 +722,8 @@ def pair_sum_functions(
         (1, 1), gL (n, K), gR (n, K), ga (n, 1), gc (n, 1))``, G = 0, where ``gL`` ... ``gc`` are the
         partial derivatives of e with respect to L, R, a, c. A graph uses e (output 0); its reverse mode
         reads the other outputs of the same call, so they are computed only by the evaluations of a
-        reverse sweep (in the row pass that sums e), never by one that needs e alone. Their own
-        adjoints are structurally zero: differentiate e, not them.
+        reverse sweep (in the row pass that sums e), never by one that needs e alone. They have no
+        derivatives: an evaluation that needs one fails (CasADi raises) rather than give a wrong zero.
     diagonal : casadi.Function ``(L, R, a, c, u, v, G (n, n)) -> (e, gL, gR, ga, gc)``; G enters
         transposed (it is read by rows, contiguously), which is G itself for the symmetric ``iK`` blocks
         of a GP

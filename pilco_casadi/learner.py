@@ -469,16 +469,18 @@ def learn(
                 except ValueError as exc:
                     # not finite at the current policy (e.g. the new model predicts NaN there): start once
                     # from a fresh initial policy; if that fails too, keep the policy and gather more data
+                    # (the restarted search has the whole time cap of a search again)
                     say(f"  policy search cannot start at the current policy ({exc}); trying a fresh initial policy")
                     try:
                         res = minimise(fun, _initial_policy(scenario, rng), settings.search, callback=progress)
                         restart = f"restarted from a fresh initial policy ({exc}): "
-                    except ValueError:
+                    except ValueError as exc2:
                         res = None
-                    if res is None:
                         search = dict(search_wall_s=0.0, search_iterations=0,
-                                      search_message=f"skipped, the current policy is kept: {exc}")
-                        say(f"  policy search skipped, the current policy is kept: {exc}")
+                                      search_message=f"skipped, the current policy is kept: {exc}; "
+                                                     f"a fresh initial policy failed too: {exc2}")
+                        say(f"  policy search skipped, the current policy is kept: {exc}; "
+                            f"a fresh initial policy failed too: {exc2}")
                 if res is not None:
                     theta = res.theta
                     search = dict(search_wall_s=res.wall_s, search_iterations=res.n_iter,

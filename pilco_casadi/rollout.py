@@ -20,7 +20,9 @@ evaluation, not per step; the gradient is an explicit adjoint sweep over the hor
 T reverse-mode products of one step with respect to the state and the policy only), so no adjoint of the
 GP data is ever formed and one step's intermediates are alive at a time. The remaining cost is the GP
 block's O(n^2) sums per output pair and step; :mod:`pilco_casadi.compiled` runs them in fused native
-kernels and compiles the whole value function.
+kernels and compiles the whole value function. With the kernels, the forward pass also keeps each step's
+pair sums with their derivatives (T E(E+1)/2 (2 n D + 2 n + 1) numbers, 18 MB for the cart-pole at
+n = 400), so that the reverse products do not compute them again.
 """
 
 from __future__ import annotations
@@ -126,7 +128,7 @@ def _policy_beta(st: Structure, centres: ca.MX, targets: ca.MX, log_ell: ca.MX) 
 def _step_expressions(
     st: Structure, m: ca.MX, s: ca.MX, gp_data: dict[str, ca.MX], centres: ca.MX, pbeta: ca.MX, log_ell: ca.MX,
     u_max: ca.MX, gp_block: ca.Function | None = None, kernel: ca.MX | None = None,
-) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
+) -> tuple[ca.MX, ...]:
     """One PILCO step on symbolic arguments, every block inlined; the policy's ``pbeta`` is given.
 
     ``gp_block`` is the dynamics GP's moment Function (default: ``moments.gp_moments_function``; see
@@ -134,7 +136,8 @@ def _step_expressions(
     recorded pair sums, when it has one (``_gp_block(..., "given")``).
 
     Returns (m_next (Dx, 1), s_next (Dx, Dx), u_mean (U, 1), u_cov (U, U)), the quantities of
-    :func:`step_function` (same operations in the same order, so the same numbers).
+    :func:`step_function` (same operations in the same order, so the same numbers), followed by the
+    block's record ``kernel`` when it gives one (``_gp_block(..., "record")``).
     """
     Dx, U = st.Dx, st.U
     if st.angles:
@@ -322,12 +325,14 @@ def _step_vjp_function(structure: Structure, fused_dir: str | None = None, given
     Inputs ``z`` = [m; vec(s); vec(centres); vec(pbeta); vec(log_ell)], the GP data, ``u_max``,
     ``adj_m`` (Dx, 1), ``adj_s`` (Dx, Dx); output ``adj_z`` (len(z), 1). Only the adjoints with respect to
     ``z`` are formed (none of X, beta, iK); the step's forward pass is recomputed inside, so the horizon
-    keeps one step's intermediates at a time.
+    keeps one step's intermediates at a time (with ``given``: and every step's record of pair sums).
 
     With ``given`` (and ``fused_dir``) a further input ``kernel`` is the record of the same step's pair
     sums (output ``kernel`` of ``_step_core_function(..., record=True)`` at the same arguments), and the
     dynamics GP's pair sums are read from it instead of recomputed: their reverse mode then scales the
-    recorded derivatives, and no O(n^2) exponential is formed.
+    recorded derivatives, and no O(n^2) exponential is formed. The record must come from the same step
+    at the same arguments (the value function guarantees it; nothing here can check it), and it is not
+    differentiable: the result is a first-order product only.
     """
     st = structure
     nz = st.Dx + st.Dx**2 + st.nc * st.Dpi + st.nc * st.U + st.U * st.Dpi
@@ -462,10 +467,11 @@ def value_function(structure: Structure) -> ca.Function:
     backward pass calls one step's reverse-mode product (:func:`_step_vjp_function`) per step, from
     t = T - 1 down to 0, accumulating the adjoints of the policy's centres, beta and length-scales; the
     policy's beta solve is differentiated once at the end. Each backward call recomputes its step's
-    forward pass (checkpointing: memory of one step, not of T), and no adjoint of the GP data is formed.
-    With the native pair kernels (:func:`pilco_casadi.compiled.fast_value_function`) the forward pass
-    also records each step's pair sums with their derivatives (O(n E^2 D) numbers per step), so the
-    backward calls recompute everything but those O(n^2) sums.
+    forward pass (checkpointing: the intermediates of one step, not of T), and no adjoint of the GP data
+    is formed. With the native pair kernels (:func:`pilco_casadi.compiled.fast_value_function`) the
+    forward pass also records each step's pair sums with their derivatives (E(E+1)/2 (2 n D + 2 n + 1)
+    numbers per step, kept for the whole horizon), so the backward calls recompute everything but those
+    O(n^2) sums; that gradient is first order only (differentiating it again raises).
     """
     return _value_function(structure, None)
 

@@ -268,11 +268,12 @@ def test_triangular_pair_kernel_equals_the_full_sum_on_symmetric_arguments(tmp_p
 
 
 @pytest.mark.parametrize("with_G", [False, True])
-def test_pair_kernel_derivative_outputs_and_given_twin_equal_the_mx_graph(tmp_path, with_G):
+@pytest.mark.parametrize("n", [11, 300])  # 300: three column tiles of 128, the last one partial
+def test_pair_kernel_derivative_outputs_and_given_twin_equal_the_mx_graph(tmp_path, with_G, n):
     from pilco_casadi.compiled import pair_sum_functions
     from pilco_casadi.moments import _pair_sum_mx
 
-    n, K = 11, 4
+    K = 4 if n < 100 else 2
     kernels = pair_sum_functions(n, K, CompileSettings(cache_dir=tmp_path), triangular=True)
     givens = pair_sum_functions(n, K, CompileSettings(cache_dir=tmp_path), triangular=True, given=True)
     kernel, given = kernels[int(with_G)], givens[int(with_G)]
@@ -317,6 +318,12 @@ def test_pair_kernel_derivative_outputs_and_given_twin_equal_the_mx_graph(tmp_pa
     eg, adj_g, adj_m = (np.asarray(x) for x in Fg(*vals, record))
     assert eg.item() == out[0].item()
     np.testing.assert_allclose(adj_g, adj_m, rtol=1e-12, atol=1e-13 * np.abs(adj_m).max())
+    # the derivative outputs have no derivatives: asking for one raises instead of giving zeros
+    with pytest.raises(RuntimeError):
+        ca.Function("second", sym, [ca.jtimes(ca.sum1(ca.vec(gL)), ca.vec(sym[0]), ca.DM.ones(n * K), True)])(*vals)
+    # the given twin's adjoint with respect to its record is that of e = kg[0]
+    d_kg = np.asarray(ca.Function("dkg", [*sym, kg], [ca.jtimes(e_g, kg, ca.DM(seed), True)])(*vals, record)).ravel()
+    assert d_kg[0] == seed and not np.any(d_kg[1:])
 
 
 def test_loading_the_kernels_keeps_subnormal_arithmetic(tmp_path):
