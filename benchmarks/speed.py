@@ -30,6 +30,7 @@ depend on the values): standard-normal GP inputs, smooth targets, fixed hyperpar
 Usage::
 
     python3 benchmarks/speed.py [--quick] [--output benchmarks/results/speed.json]
+    python3 benchmarks/speed.py --select cartpole:400 --output benchmarks/results/speed_cartpole_400.json
 """
 
 from __future__ import annotations
@@ -170,6 +171,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
     parser.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "speed.json"))
+    parser.add_argument("--select", nargs="+", metavar="STRUCTURE:N",
+                        help="run only the default cases of these structures and sizes, e.g. cartpole:400 "
+                             "(every configuration of them, so the ratios stay measured in one run)")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one JSON case and print the result
     args = parser.parse_args(argv)
     if args.case:
@@ -178,7 +182,13 @@ def main(argv: list[str] | None = None) -> dict:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     results = []
     t_run = time.perf_counter()
-    for case in default_cases(args.quick):
+    cases = default_cases(args.quick)
+    if args.select:
+        wanted = {tuple(x.split(":", 1)) for x in args.select}
+        cases = [c for c in cases if (c["structure"], str(c["n"])) in wanted]
+        if not cases:
+            parser.error(f"--select {' '.join(args.select)}: no default case matches")
+    for case in cases:
         load0 = os.getloadavg()
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, __file__, "--case", json.dumps(case)], capture_output=True,
