@@ -443,6 +443,34 @@ static void row_exp(const double* restrict L, const double* restrict R, const do
   for (j = j0; j < j1; ++j) q[j] = exp(q[j]);
 }}
 
+/* the reverse mode given the derivatives of e: res = (adj_L, adj_R, adj_a, adj_c, adj_u, adj_v[, adj_G]);
+   adj_X = seed gX (gX absent: zero), and the adjoints of the data u, v (and G), when asked for (res
+   entries not null), from the rows of q recomputed into the work vector q (length N) */
+static void pair_adjoints(const double* L, const double* R, const double* a, const double* c, const double* u,
+                          const double* v, const double* gL, const double* gR, const double* ga,
+                          const double* gc, double seed, double** res, double* q) {{
+  const double ebf = {fac} * seed;
+  double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
+  {"double* aG = res[6];" if with_G else ""}
+  casadi_int i, j;
+  if (aL) for (i = 0; i < N * K; ++i) aL[i] = gL ? seed * gL[i] : 0.0;
+  if (aR) for (i = 0; i < N * K; ++i) aR[i] = gR ? seed * gR[i] : 0.0;
+  if (aa) for (i = 0; i < N; ++i) aa[i] = ga ? seed * ga[i] : 0.0;
+  if (ac) for (i = 0; i < N; ++i) ac[i] = gc ? seed * gc[i] : 0.0;
+  if (au) memset(au, 0, sizeof(double) * N);
+  if (av) memset(av, 0, sizeof(double) * N);
+  {"if (aG) memset(aG, 0, sizeof(double) * N * N);" if with_G else ""}
+  if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
+    const double ui = u[i];
+    const casadi_int j0 = 0, j1 = N, jb = {js};
+    row_exp(L, R, a, c, i, q, jb, j1);
+    {halve}
+    if (au) {{ double sv = 0.0; for (j = jb; j < j1; ++j) sv += v[j] * q[j]; au[i] = ebf * sv; }}
+    if (av) for (j = jb; j < j1; ++j) av[j] += ebf * ui * q[j];
+    {"if (aG) for (j = jb; j < j1; ++j) aG[i * N + j] = -ebf * q[j];" if with_G else ""}
+  }}
+}}
+
 EXPORT casadi_int {name}_n_in(void) {{ return {nin}; }}
 EXPORT casadi_int {name}_n_out(void) {{ return 5; }}
 EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
@@ -537,13 +565,9 @@ EXPORT int adj1_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* 
 }}
 EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
   const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
-  {"const double* G = arg[6];" if with_G else ""}
   const double *gL = arg[{nin + 1}], *gR = arg[{nin + 2}], *ga = arg[{nin + 3}], *gc = arg[{nin + 4}];
   const double seed = arg[{nin + 5}] ? arg[{nin + 5}][0] : 0.0;
-  const double ebf = {fac} * seed;
-  double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
-  {"double* aG = res[6];" if with_G else ""}
-  double* q = w;
+  const double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3];
   casadi_int i, j;
   (void)iw; (void)mem;
   for (i = {nin + 6}; i < {nin + 10}; ++i) if (arg[i]) {{  /* seeds of gL, gR, ga, gc: zero, or fail */
@@ -552,23 +576,7 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
   }}
   /* the recorded derivatives must be there when their adjoints are asked for */
   if ((aL && !gL) || (aR && !gR) || (aa && !ga) || (ac && !gc)) return 1;
-  if (aL) for (i = 0; i < N * K; ++i) aL[i] = gL ? seed * gL[i] : 0.0;
-  if (aR) for (i = 0; i < N * K; ++i) aR[i] = gR ? seed * gR[i] : 0.0;
-  if (aa) for (i = 0; i < N; ++i) aa[i] = ga ? seed * ga[i] : 0.0;
-  if (ac) for (i = 0; i < N; ++i) ac[i] = gc ? seed * gc[i] : 0.0;
-  if (au) memset(au, 0, sizeof(double) * N);
-  if (av) memset(av, 0, sizeof(double) * N);
-  /* the au, av and aG adjoints (of data, in the GP block) are formed row by row when asked for */
-  {"if (aG) memset(aG, 0, sizeof(double) * N * N);" if with_G else ""}
-  if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
-    const double ui = u[i];
-    const casadi_int j0 = 0, j1 = N, jb = {js};
-    row_exp(L, R, a, c, i, q, jb, j1);
-    {halve}
-    if (au) {{ double sv = 0.0; for (j = jb; j < j1; ++j) sv += v[j] * q[j]; au[i] = ebf * sv; }}
-    if (av) for (j = jb; j < j1; ++j) av[j] += ebf * ui * q[j];
-    {"if (aG) for (j = jb; j < j1; ++j) aG[i * N + j] = -ebf * q[j];" if with_G else ""}
-  }}
+  pair_adjoints(L, R, a, c, u, v, gL, gR, ga, gc, seed, res, w);
   return 0;
 }}
 """
@@ -586,9 +594,6 @@ def _given_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) 
     """
     nin = 7 if with_G else 6
     P = 1 + 2 * n * K + 2 * n
-    fac = "2.0" if upper else "1.0"
-    js = "(i > j0 ? i : j0)" if upper else "j0"
-    halve = "if (i >= j0 && i < j1) q[i] *= 0.5;" if upper else ""
     g = f"{name}_given"
     return f"""
 /* {g}: the pair sum with value and derivatives given (n = {n}, K = {K}) */
@@ -617,35 +622,14 @@ EXPORT int adj1_{g}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_
 }}
 EXPORT int adj1_{g}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{
   const double *L = arg[0], *R = arg[1], *a = arg[2], *c = arg[3], *u = arg[4], *v = arg[5];
-  {"const double* G = arg[6];" if with_G else ""}
   const double* kg = arg[{nin}];
   const double seed = arg[{nin + 2}] ? arg[{nin + 2}][0] : 0.0;
-  const double ebf = {fac} * seed;
   const double *gL = kg ? kg + 1 : 0, *gR = kg ? kg + 1 + N * K : 0, *ga = kg ? kg + 1 + 2 * N * K : 0;
   const double *gc = kg ? kg + 1 + 2 * N * K + N : 0;
-  double *aL = res[0], *aR = res[1], *aa = res[2], *ac = res[3], *au = res[4], *av = res[5];
-  {"double* aG = res[6];" if with_G else ""}
-  double* q = w;
-  casadi_int i, j;
   (void)iw; (void)mem;
-  if ((aL || aR || aa || ac) && !kg) return 1;  /* the record must be there */
+  if ((res[0] || res[1] || res[2] || res[3]) && !kg) return 1;  /* the record must be there */
   if (res[{nin}]) {{ memset(res[{nin}], 0, sizeof(double) * {P}); res[{nin}][0] = seed; }}
-  if (aL) for (i = 0; i < N * K; ++i) aL[i] = gL ? seed * gL[i] : 0.0;
-  if (aR) for (i = 0; i < N * K; ++i) aR[i] = gR ? seed * gR[i] : 0.0;
-  if (aa) for (i = 0; i < N; ++i) aa[i] = ga ? seed * ga[i] : 0.0;
-  if (ac) for (i = 0; i < N; ++i) ac[i] = gc ? seed * gc[i] : 0.0;
-  if (au) memset(au, 0, sizeof(double) * N);
-  if (av) memset(av, 0, sizeof(double) * N);
-  {"if (aG) memset(aG, 0, sizeof(double) * N * N);" if with_G else ""}
-  if (au || av{" || aG" if with_G else ""}) for (i = 0; i < N; ++i) {{
-    const double ui = u[i];
-    const casadi_int j0 = 0, j1 = N, jb = {js};
-    row_exp(L, R, a, c, i, q, jb, j1);
-    {halve}
-    if (au) {{ double sv = 0.0; for (j = jb; j < j1; ++j) sv += v[j] * q[j]; au[i] = ebf * sv; }}
-    if (av) for (j = jb; j < j1; ++j) av[j] += ebf * ui * q[j];
-    {"if (aG) for (j = jb; j < j1; ++j) aG[i * N + j] = -ebf * q[j];" if with_G else ""}
-  }}
+  pair_adjoints(L, R, a, c, u, v, gL, gR, ga, gc, seed, res, w);
   return 0;
 }}
 """
