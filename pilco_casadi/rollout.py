@@ -234,9 +234,9 @@ class _GivenPairSums:
     """Pair sums read from a record of :class:`_RecordedPairSums` (the block's extra input ``kernel``),
     in the same order; their reverse mode scales the recorded derivatives."""
 
-    def __init__(self, off: ca.Function, diag: ca.Function, n: int, K: int, n_pairs: int):
-        self.off, self.diag, self.size = off, diag, 1 + 2 * n * K + 2 * n
-        self.kernel = _sym("kernel", n_pairs * self.size)
+    def __init__(self, off: ca.Function, diag: ca.Function, st: Structure):
+        self.off, self.diag, self.size = off, diag, _pair_record_size(st)
+        self.kernel = _sym("kernel", _kernel_record_size(st))
         self.k = 0
 
     def __call__(self, L: ca.MX, R: ca.MX, a: ca.MX, c: ca.MX, u: ca.MX, v: ca.MX, G: ca.MX | None) -> ca.MX:
@@ -248,9 +248,14 @@ class _GivenPairSums:
         return [("kernel", self.kernel)]
 
 
+def _pair_record_size(st: Structure) -> int:
+    """Length of the record of one pair sum: [e; vec(gL); vec(gR); ga; gc]."""
+    return 1 + 2 * st.n * st.Dgp + 2 * st.n
+
+
 def _kernel_record_size(st: Structure) -> int:
-    """Length of one step's record of pair sums (see :class:`_RecordedPairSums`)."""
-    return st.Dx * (st.Dx + 1) // 2 * (1 + 2 * st.n * st.Dgp + 2 * st.n)
+    """Length of one step's record of pair sums (see :class:`_RecordedPairSums`), one per output pair."""
+    return st.Dx * (st.Dx + 1) // 2 * _pair_record_size(st)
 
 
 @functools.lru_cache(maxsize=32)
@@ -278,7 +283,7 @@ def _gp_block(structure: Structure, fused_dir: str | None, mode: str = "value") 
     elif mode == "record":
         pair_sum = _RecordedPairSums(off, diag)
     elif mode == "given":
-        pair_sum = _GivenPairSums(off, diag, st.n, st.Dgp, st.Dx * (st.Dx + 1) // 2)
+        pair_sum = _GivenPairSums(off, diag, st)
     else:
         raise ValueError(f"mode: expected 'value', 'record' or 'given', got {mode!r}")
     return _moments._gp_moments_graph(st.n, st.Dgp, st.Dx, True, f"gp_moments_fused_{mode}", pair_sum)
