@@ -49,6 +49,8 @@ def run_one(name: str, seed: int, args) -> dict:
     sc = get_scenario(name)
     if args.centres:
         sc = sc.replace(centres=args.centres)
+    if args.b0 is not None:
+        sc = sc.replace(b0=args.b0)
     settings = LearnSettings(
         seed=seed, trials=args.trials, stop_when_solved=not args.all_trials,
         search=PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time),
@@ -119,6 +121,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--trials", type=int, default=None, help="learned trials per run (default: the scenario's)")
     ap.add_argument("--centres", type=int, default=None)
+    ap.add_argument("--b0", type=float, default=None, help="exploration weight of the first learned trial "
+                    "(default: the scenario's); use with --tag, e.g. --b0 -0.5 --tag=-b05")
     ap.add_argument("--optimizer", choices=["lbfgs", "ipopt"], default="lbfgs")
     ap.add_argument("--max-iter", type=int, default=150)
     ap.add_argument("--max-search-time", type=float, default=600.0)
@@ -144,7 +148,7 @@ def main() -> None:
             runs = [_run_logged(name, seed, args) for seed in args.seeds]
         solved = [r for r in runs if r["solved"]]
         entry = {
-            "settings": {k: getattr(args, k) for k in ("trials", "centres", "optimizer", "max_iter", "max_search_time")},
+            "settings": {k: getattr(args, k) for k in ("trials", "centres", "b0", "optimizer", "max_iter", "max_search_time")},
             "jobs": args.jobs,
             "reused_seeds": [r["seed"] for r in runs if r["reused"]],
             "commit": commit,
