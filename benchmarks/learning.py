@@ -14,8 +14,8 @@ Usage::
     python3 benchmarks/learning.py pendubot --seeds 0 1 2 3 4 --jobs 2 --reuse
 
 ``--jobs 2`` runs two seeds at a time in separate processes (one per core). ``--reuse`` takes a seed whose run
-folder already holds a finished run (a checkpoint with a stop reason, written with the same settings) from that
-folder instead of learning it again; its wall times are those of the original run, and the entry lists it
+folder already holds a finished run (stopped early or through all its trials, written with the same settings)
+from that folder instead of learning it again; its wall times are those of the original run, and the entry lists it
 under ``reused_seeds``.
 
 This takes hours for the paper's scenarios; it is not part of the test suite.
@@ -56,11 +56,17 @@ def run_one(name: str, seed: int, args) -> dict:
         search=PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time),
     )
     out = Path(args.runs) / f"{name}{args.tag}-seed{seed}"
-    reused = args.reuse and _finished(out)
+    reused = args.reuse and _finished(out, sc.random_trials + (args.trials or sc.trials))
     if reused:
-        # a finished run resumes to its recorded result without new trials; keep the original wall time
-        original_wall_s = json.loads((out / "summary.json").read_text())["wall_s"]
+        # a finished run resumes to its recorded result without new trials; the resume rewrites the
+        # summary with its own wall time, so the original summary is put back
+        original = (out / "summary.json").read_text()
+        original_wall_s = json.loads(original)["wall_s"]
     res = learn(sc, settings, out, log=None if args.quiet else sys.stdout, resume=reused)
+    if reused:
+        tmp = out / "summary.json.tmp"
+        tmp.write_text(original)
+        os.replace(tmp, out / "summary.json")
     wall_s = original_wall_s if reused else res.wall_s
     searches = [t.search_wall_s for t in res.trials if t.kind == "learned"]
     evaluation = success_rate(sc, res.policy, np.random.default_rng(10_000 + seed)) if res.solved else None
@@ -81,12 +87,14 @@ def run_one(name: str, seed: int, args) -> dict:
     }
 
 
-def _finished(run_dir: Path) -> bool:
-    """True when ``run_dir`` holds a checkpoint of a run that stopped (solved or out of trials) and its summary."""
+def _finished(run_dir: Path, n_total: int) -> bool:
+    """True when ``run_dir`` holds a summary and a checkpoint of a run that stopped early (e.g. solved) or
+    completed all ``n_total`` trials."""
     ck, summary = run_dir / "checkpoint.json", run_dir / "summary.json"
     if not (ck.is_file() and summary.is_file()):
         return False
-    return json.loads(ck.read_text()).get("stop_reason") is not None
+    meta = json.loads(ck.read_text())
+    return meta.get("stop_reason") is not None or meta.get("complete_trials", 0) >= n_total
 
 
 def _run_logged(name: str, seed: int, args) -> dict:
