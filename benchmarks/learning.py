@@ -64,9 +64,7 @@ def run_one(name: str, seed: int, args) -> dict:
         original_wall_s = json.loads(original)["wall_s"]
     res = learn(sc, settings, out, log=None if args.quiet else sys.stdout, resume=reused)
     if reused:
-        tmp = out / "summary.json.tmp"
-        tmp.write_text(original)
-        os.replace(tmp, out / "summary.json")
+        _write_atomic(out / "summary.json", original)
     wall_s = original_wall_s if reused else res.wall_s
     searches = [t.search_wall_s for t in res.trials if t.kind == "learned"]
     evaluation = success_rate(sc, res.policy, np.random.default_rng(10_000 + seed)) if res.solved else None
@@ -85,6 +83,13 @@ def run_one(name: str, seed: int, args) -> dict:
         ],
         "run_dir": str(out),
     }
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _finished(run_dir: Path, n_total: int) -> bool:
@@ -173,9 +178,7 @@ def main() -> None:
         # read just before writing: other scenarios may be benchmarked by other processes at the same time
         data = json.loads(out_file.read_text()) if out_file.exists() else {}
         data[name + args.tag] = entry
-        tmp = out_file.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(data, indent=2))
-        os.replace(tmp, out_file)
+        _write_atomic(out_file, json.dumps(data, indent=2))
         print(f"{name}: {entry['n_solved']}/{entry['n_seeds']} solved, median experience "
               f"{entry['median_experience_to_solve_s']} s, median wall {entry['median_wall_s']:.0f} s -> {out_file}")
 

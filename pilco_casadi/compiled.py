@@ -383,7 +383,7 @@ unit only, never to linking (see :func:`_compile_library`)."""
 def _pair_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
     """C source of one translation unit: the kernel ``name`` (:func:`_kernel_source`) and ``name_given``
     (:func:`_given_source`)."""
-    return _kernel_source(name, n, K, with_G, upper) + _given_source(name, n, K, with_G, upper)
+    return _kernel_source(name, n, K, with_G, upper) + _given_source(name, n, K, with_G)
 
 
 def _kernel_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
@@ -582,7 +582,7 @@ EXPORT int adj1_{name}(const double** arg, double** res, casadi_int* iw, double*
 """
 
 
-def _given_source(name: str, n: int, K: int, with_G: bool, upper: bool = False) -> str:
+def _given_source(name: str, n: int, K: int, with_G: bool) -> str:
     """C source of ``name_given``: the pair sum of :func:`_kernel_source` with its value and derivatives
     given, for a reverse sweep that has them from the forward sweep.
 
