@@ -171,7 +171,9 @@ else:
 # flat (about 1) over almost all of the angle plane, so a greedy search sees a gradient only where the
 # predicted state distribution already reaches the narrow well. With the full settings the learning
 # curve should stay near the maximum cost (40 steps) for many trials and then fall once a trial brings
-# the outer tip above the horizontal; the exploration weight is largest in the first trials. With the CI
+# the outer tip above the horizontal; the exploration weight is largest in the first trials. It does so
+# on 3 of the 5 seeds of the learning benchmark; on the other two the policy keeps both links turning
+# over and the curve stays near 36 (the README's learning figures). With the CI
 # settings (two learned trials, 10 centres, 10 iterations) the links only swing near the bottom, the
 # actual cost stays near 40 and the predicted bands are wide, so the coverage figures printed in section 4
 # come out near 100% because the bands span almost everything, not because the model is good. The run
