@@ -1,0 +1,97 @@
+"""Longer policy search at one trial of a finished learning run: is the search short, or the objective flat?
+
+Rebuilds the model that a run of ``benchmarks/learning.py`` trained before learned trial ``K`` (the GP on
+trials 0 .. K-1, warm-started from the hyperparameters the run saved for trial K), then searches from the
+policy the run had before that trial (the warm start of the run's own search) with a larger iteration
+cap, with the run's exploration weight b. It reports the objective at the start, after the run's cap
+(150 iterations) and at the end, and writes them to ``benchmarks/results/long_search.json`` (merged per run
+and trial).
+
+Usage::
+
+    python3 benchmarks/long_search.py runs/benchmark/pendubot-b05-seed1 --trial 10 --max-iter 600
+
+The run folder must hold the run's ``trial_XX.npz``, ``prediction_XX.npz`` and ``checkpoint.json``.
+About 5 minutes for the pendubot at trial 10; it is not part of the test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from pilco_casadi import compiled, learner, rollout, sparse_gp
+from pilco_casadi.optimize import PolicySearchSettings, minimise
+from pilco_casadi.scenarios import get_scenario
+from pilco_casadi.trajectory import Trajectory
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", type=Path, help="run folder written by benchmarks/learning.py")
+    ap.add_argument("--trial", type=int, required=True, help="learned trial K whose search is repeated")
+    ap.add_argument("--max-iter", type=int, default=600)
+    args = ap.parse_args()
+
+    meta = json.loads((args.run / "checkpoint.json").read_text())
+    saved = meta["scenario"]
+    sc = get_scenario(saved["name"]).replace(b0=saved["b0"], centres=saved["centres"])
+    n_learned = meta["settings"].get("trials") or sc.trials
+    K = args.trial
+    if not sc.random_trials <= K < sc.random_trials + n_learned:
+        raise SystemExit(f"--trial: expected a learned trial in [{sc.random_trials}, {sc.random_trials + n_learned}), got {K}")
+    start = args.run / f"prediction_{K - 1:02d}.npz"
+    if K == sc.random_trials or not start.is_file():
+        raise SystemExit(f"--trial: expected a trial after the first learned one, whose warm start {start} exists")
+    trajectories = [Trajectory.load(args.run / f"trial_{i:02d}.npz") for i in range(K)]
+    X, Y = learner.training_data(sc, trajectories)
+    log_hyp = np.load(args.run / f"prediction_{K:02d}.npz")["log_hyp"]
+    if sparse_gp.use_sparse(X.shape[0]):
+        gp, _ = sparse_gp.fit_sparse_gp(X, Y, log_hyp)
+    else:
+        gp = learner._train_gp(X, Y, log_hyp, learner.GPSettings(), K, print)
+    data = gp.moment_inputs()
+    data = compiled.pad_gp_data(data, compiled.padded_size(data["X"].shape[0]))
+    value = compiled.fast_value_function(learner._structure(sc, data["X"].shape[0]))
+    fixed = {k: ca.DM(v) for k, v in dict(mu0=sc.mu0, S0=sc.S0, u_max=sc.u_max, target=sc.cost_target,
+                                          W=sc.cost_W, **data).items()}
+    b = rollout.exploration_weight(K - sc.random_trials, n_learned, sc.b0)
+
+    def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:
+        r = value(theta=theta, b=b, **fixed)
+        return float(r["J"]), np.asarray(r["dJ"]).ravel()
+
+    theta0 = np.load(start)["theta"]
+
+    def progress(n_eval: int, v: float, best: float) -> None:
+        if n_eval % 50 == 0:
+            print(f"  {n_eval:5d} evaluations: J = {v:.4f}, best {best:.4f}", flush=True)
+
+    t0 = time.perf_counter()
+    short = minimise(fun, theta0, PolicySearchSettings(max_iter=150, max_time_s=1e5))
+    res = minimise(fun, theta0, PolicySearchSettings(max_iter=args.max_iter, max_time_s=1e5), callback=progress)
+    entry = dict(
+        run=str(args.run), trial=K, n=int(X.shape[0]), b=b, J_start=fun(theta0)[0], J_150_iterations=short.value,
+        iterations=res.n_iter, evaluations=res.n_eval, J_end=res.value, message=res.message,
+        wall_s=time.perf_counter() - t0, machine=dict(cpus=os.cpu_count(), python=platform.python_version(),
+                                                      load_avg_1min=os.getloadavg()[0]),
+    )
+    print(json.dumps(entry, indent=2))
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / "long_search.json"
+    results = json.loads(path.read_text()) if path.is_file() else {}
+    results[f"{args.run.name}/trial{K}"] = entry
+    path.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
