@@ -12,7 +12,7 @@ Usage::
     python3 benchmarks/long_search.py runs/benchmark/pendubot-b05-seed1 --trial 10 --max-iter 600
 
 The run folder must hold the run's ``trial_XX.npz``, ``prediction_XX.npz`` and ``checkpoint.json``.
-About 5 minutes for the pendubot at trial 10; it is not part of the test suite.
+About 4 minutes for the pendubot at trial 10 (n = 400); it is not part of the test suite.
 """
 
 from __future__ import annotations
