@@ -24,10 +24,10 @@ import platform
 import time
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
-from pilco_casadi import compiled, learner, rollout, sparse_gp
+from pilco_casadi import learner, rollout
+from pilco_casadi.learner import LearnSettings
 from pilco_casadi.optimize import PolicySearchSettings, minimise
 from pilco_casadi.scenarios import get_scenario
 from pilco_casadi.trajectory import Trajectory
@@ -55,15 +55,8 @@ def main() -> None:
     trajectories = [Trajectory.load(args.run / f"trial_{i:02d}.npz") for i in range(K)]
     X, Y = learner.training_data(sc, trajectories)
     log_hyp = np.load(args.run / f"prediction_{K:02d}.npz")["log_hyp"]
-    if sparse_gp.use_sparse(X.shape[0]):
-        gp, _ = sparse_gp.fit_sparse_gp(X, Y, log_hyp)
-    else:
-        gp = learner._train_gp(X, Y, log_hyp, learner.GPSettings(), K, print)
-    data = gp.moment_inputs()
-    data = compiled.pad_gp_data(data, compiled.padded_size(data["X"].shape[0]))
-    value = compiled.fast_value_function(learner._structure(sc, data["X"].shape[0]))
-    fixed = {k: ca.DM(v) for k, v in dict(mu0=sc.mu0, S0=sc.S0, u_max=sc.u_max, target=sc.cost_target,
-                                          W=sc.cost_W, **data).items()}
+    gp = learner.fit_dynamics_model(X, Y, log_hyp, LearnSettings.from_dict(meta["settings"]).gp, K, print)
+    _, fixed, value = learner.value_problem(sc, gp)
     b = rollout.exploration_weight(K - sc.random_trials, n_learned, sc.b0)
 
     def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:

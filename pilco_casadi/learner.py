@@ -40,7 +40,8 @@ from .gp import CholeskyError, GPModel, GPSettings
 from .optimize import PolicySearchSettings, minimise
 from .scenarios import Scenario, augment_states, immediate_cost
 
-__all__ = ["LearnSettings", "TrialRecord", "LearningResult", "learn", "training_data", "is_solved", "open_plant"]
+__all__ = ["LearnSettings", "TrialRecord", "LearningResult", "learn", "training_data", "is_solved", "open_plant",
+           "fit_dynamics_model", "value_problem"]
 
 
 _PLANT_FAILURE_MODES = ("continue", "stop")
@@ -438,22 +439,11 @@ def learn(
                 b = _rollout.exploration_weight(i, n_learned, scenario.b0)
                 X, Y = training_data(scenario, trajectories)
                 t0 = time.perf_counter()
-                if _sparse_gp.use_sparse(X.shape[0]):  # FITC with 300 inducing inputs above 300 points
-                    gp, _ = _sparse_gp.fit_sparse_gp(X, Y, log_hyp)
-                else:
-                    gp = _train_gp(X, Y, log_hyp, settings.gp, k, say)
+                gp = fit_dynamics_model(X, Y, log_hyp, settings.gp, k, say)
                 log_hyp = gp.log_hyp_
                 gp_wall = time.perf_counter() - t0
                 say(f"  GP: n = {X.shape[0]}, trained in {gp_wall:.1f} s")
-                data = gp.moment_inputs()  # n = M inducing inputs for the sparse GP
-                n_pad = _compiled.padded_size(data["X"].shape[0])  # a bucket: later trials reuse the graph
-                data = _compiled.pad_gp_data(data, n_pad)
-                structure = _structure(scenario, n_pad)
-                # converted to DM once: NumPy -> DM conversion of iK (n x nE) costs more than an evaluation at large n
-                fixed = {k_: ca.DM(v) for k_, v in dict(mu0=scenario.mu0, S0=scenario.S0, u_max=scenario.u_max,
-                                                        target=scenario.cost_target, W=scenario.cost_W,
-                                                        **data).items()}
-                value = _compiled.fast_value_function(structure)  # PILCO_CASADI_NO_COMPILE=1: plain VM
+                structure, fixed, value = value_problem(scenario, gp)
 
                 def fun(th: np.ndarray, b=b) -> tuple[float, np.ndarray]:
                     r = value(theta=th, b=b, **fixed)
@@ -520,6 +510,37 @@ def learn(
     say(f"[{scenario.name}] {'solved after ' + format(result.experience_to_solve_s, '.1f') + ' s of experience' if result.solved else 'not solved'}"
         f"; wall time {result.wall_s:.0f} s")
     return result
+
+
+def fit_dynamics_model(X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray | None, settings: GPSettings, trial: int,
+                       say: Callable[[str], None]):
+    """The learner's GP on ``(X, Y)``: FITC with 300 inducing inputs above 300 points, else the full GP.
+
+    ``log_hyp`` warm-starts the training (None: default hyperparameters); ``trial`` and ``say`` name the
+    trial in warnings and errors of the full GP's training (see :func:`_train_gp`).
+    """
+    if _sparse_gp.use_sparse(X.shape[0]):
+        gp, _ = _sparse_gp.fit_sparse_gp(X, Y, log_hyp)
+        return gp
+    return _train_gp(X, Y, log_hyp, settings, trial, say)
+
+
+def value_problem(scenario: Scenario, gp) -> tuple[_rollout.Structure, dict[str, ca.DM], ca.Function]:
+    """The policy-search objective of the learner for a trained dynamics model.
+
+    Returns the horizon structure (GP data padded to a size bucket, so later trials reuse the graph), the
+    fixed inputs of the value function as DM (start distribution, bounds, cost, GP data; converted once,
+    since converting the n x nE matrices costs more than an evaluation at large n) and the value
+    function (native kernels; ``PILCO_CASADI_NO_COMPILE=1``: CasADi's virtual machine), to be called
+    with ``theta``, ``b`` and ``**fixed``.
+    """
+    data = gp.moment_inputs()  # n = M inducing inputs for the sparse GP
+    n_pad = _compiled.padded_size(data["X"].shape[0])
+    data = _compiled.pad_gp_data(data, n_pad)
+    structure = _structure(scenario, n_pad)
+    fixed = {k: ca.DM(v) for k, v in dict(mu0=scenario.mu0, S0=scenario.S0, u_max=scenario.u_max,
+                                          target=scenario.cost_target, W=scenario.cost_W, **data).items()}
+    return structure, fixed, _compiled.fast_value_function(structure)
 
 
 def _train_gp(X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray | None, settings: GPSettings, trial: int,
