@@ -19,14 +19,24 @@ Subcommands
     closed-loop poles and a region-of-attraction estimate, save RUN_DIR/poles.png.
 ``export RUN_DIR [--c] [--fmu]``
     Write the policy as C code with a shared library and as an FMI 3.0 FMU (state in, action out).
+
+Threads
+    The command runs OpenBLAS single-threaded unless ``OPENBLAS_NUM_THREADS`` is set: the learner's
+    matrices are small, and OpenBLAS's threads only compete with the single-threaded CasADi evaluations
+    for the cores (the cart-pole run of the README takes 258 s instead of 65 s on the 2-core development
+    machine with them). The variable is set here, before NumPy is imported; this module imports NumPy only
+    inside the subcommands.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 __all__ = ["build_parser", "main", "SUBCOMMANDS"]
 

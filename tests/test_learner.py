@@ -1,6 +1,9 @@
 """Algorithm 1 end to end: the pendulum swing-up is learned on its FMU; the pieces behave as specified."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -59,3 +62,16 @@ def test_pendulum_swing_up_is_learned_on_its_fmu(tmp_path):
     # the last trial's immediate cost in its last second is what `solved` says
     last = Trajectory.load(tmp_path / f"trial_{len(result.trials) - 1:02d}.npz")
     assert is_solved(sc, last.times, last.costs)
+
+
+@pytest.mark.parametrize("preset, expected", [(None, "1"), ("2", "2")])
+def test_the_command_runs_openblas_single_threaded_unless_told_otherwise(preset, expected):
+    # a fresh interpreter: the variable only takes effect if set before NumPy loads OpenBLAS
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    code = ("import os, sys; import pilco_casadi.cli; "
+            "assert 'numpy' not in sys.modules, 'cli imported NumPy at import time'; "
+            "print(os.environ['OPENBLAS_NUM_THREADS'])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == expected
