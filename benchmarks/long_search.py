@@ -24,6 +24,8 @@ import platform
 import time
 from pathlib import Path
 
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi command, before NumPy loads
+
 import numpy as np
 
 from pilco_casadi import learner, rollout
