@@ -40,7 +40,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 import numpy as np
 
 from pilco_casadi.evaluation import success_rate
-from pilco_casadi.learner import LearnSettings, learn
+from pilco_casadi.learner import LearnSettings, _atomic, learn
 from pilco_casadi.optimize import PolicySearchSettings
 from pilco_casadi.scenarios import get_scenario
 
@@ -88,10 +88,7 @@ def run_one(name: str, seed: int, args) -> dict:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    _atomic(path, lambda tmp: tmp.write_text(text))  # the learner's temporary-file-and-rename write
 
 
 def _finished(run_dir: Path, n_total: int) -> bool:

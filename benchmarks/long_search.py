@@ -11,7 +11,7 @@ Usage::
 
     python3 benchmarks/long_search.py runs/benchmark/pendubot-b05-seed1 --trial 10 --max-iter 600
 
-The run folder must hold the run's ``trial_XX.npz``, ``prediction_XX.npz`` and ``checkpoint.json``.
+The run folder must hold the run's checkpoint and its ``prediction_XX.npz`` files.
 About 4 minutes for the pendubot at trial 10 (n = 400); it is not part of the test suite.
 """
 
@@ -28,11 +28,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 
 import numpy as np
 
-from pilco_casadi import learner, rollout
+from pilco_casadi import checkpoint, learner, rollout
 from pilco_casadi.learner import LearnSettings
 from pilco_casadi.optimize import PolicySearchSettings, minimise
 from pilco_casadi.scenarios import get_scenario
-from pilco_casadi.trajectory import Trajectory
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -44,20 +43,20 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=600)
     args = ap.parse_args()
 
-    meta = json.loads((args.run / "checkpoint.json").read_text())
-    saved = meta["scenario"]
-    sc = get_scenario(saved["name"]).replace(b0=saved["b0"], centres=saved["centres"])
-    n_learned = meta["settings"].get("trials") or sc.trials
+    ck = checkpoint.read_checkpoint(args.run)
+    sc = get_scenario(ck.scenario["name"]).replace(b0=ck.scenario["b0"], centres=ck.scenario["centres"])
+    settings = LearnSettings.from_dict(ck.settings)
+    checkpoint.check_compatible(ck, sc.to_dict(), settings.to_dict())  # the run's scenario, rebuilt exactly
+    n_learned = settings.trials or sc.trials
     K = args.trial
     if not sc.random_trials <= K < sc.random_trials + n_learned:
         raise SystemExit(f"--trial: expected a learned trial in [{sc.random_trials}, {sc.random_trials + n_learned}), got {K}")
     start = args.run / f"prediction_{K - 1:02d}.npz"
     if K == sc.random_trials or not start.is_file():
         raise SystemExit(f"--trial: expected a trial after the first learned one, whose warm start {start} exists")
-    trajectories = [Trajectory.load(args.run / f"trial_{i:02d}.npz") for i in range(K)]
-    X, Y = learner.training_data(sc, trajectories)
+    X, Y = learner.training_data(sc, ck.trajectories[:K])
     log_hyp = np.load(args.run / f"prediction_{K:02d}.npz")["log_hyp"]
-    gp = learner.fit_dynamics_model(X, Y, log_hyp, LearnSettings.from_dict(meta["settings"]).gp, K, print)
+    gp = learner.fit_dynamics_model(X, Y, log_hyp, settings.gp, K, print)
     _, fixed, value = learner.value_problem(sc, gp)
     b = rollout.exploration_weight(K - sc.random_trials, n_learned, sc.b0)
 
