@@ -44,7 +44,8 @@ def main() -> None:
     args = ap.parse_args()
 
     ck = checkpoint.read_checkpoint(args.run)
-    sc = get_scenario(ck.scenario["name"]).replace(b0=ck.scenario["b0"], centres=ck.scenario["centres"])
+    sc = get_scenario(ck.scenario["name"]).replace(
+        **{k: ck.scenario[k] for k in ("b0", "centres", "trials")})  # the settings benchmarks/learning.py varies
     settings = LearnSettings.from_dict(ck.settings)
     checkpoint.check_compatible(ck, sc.to_dict(), settings.to_dict())  # the run's scenario, rebuilt exactly
     n_learned = settings.trials or sc.trials

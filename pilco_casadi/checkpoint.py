@@ -451,10 +451,28 @@ def check_compatible(checkpoint: Checkpoint, scenario: dict[str, Any], settings:
     ------
     ValueError
         Listing every differing key with its saved and its current value.
+
+    Notes
+    -----
+    The number of learned trials is compared as the run's own N, ``settings["trials"]`` or, when that is
+    None, the scenario's default ``scenario["trials"]``: a run stays the same run whichever of the two
+    named N (e.g. after a scenario's default changed to the N the run was given explicitly).
     """
-    diff = differences(checkpoint.scenario, scenario, "scenario") + differences(checkpoint.settings, settings, "settings")
+    saved_sc, saved_st = _learned_trials_in_settings(checkpoint.scenario, checkpoint.settings)
+    now_sc, now_st = _learned_trials_in_settings(scenario, settings)
+    diff = differences(saved_sc, now_sc, "scenario") + differences(saved_st, now_st, "settings")
     if diff:
         raise ValueError(
             "resume: the checkpoint was written with another scenario or other settings; a resumed run must use "
             "the same ones to continue the same run. Differences:\n  " + "\n  ".join(diff)
         )
+
+
+def _learned_trials_in_settings(scenario: dict[str, Any], settings: dict[str, Any]) -> tuple[dict, dict]:
+    """Copies with the run's number of learned trials in ``settings["trials"]`` and none in the scenario."""
+    scenario, settings = dict(scenario), dict(settings)
+    if "trials" in scenario:
+        default = scenario.pop("trials")
+        if settings.get("trials") is None:
+            settings["trials"] = default
+    return scenario, settings

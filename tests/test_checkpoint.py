@@ -158,6 +158,17 @@ def test_resume_refuses_another_scenario_or_other_settings(reference):
     assert proc.returncode == 2 and "scenario.duration_s: saved 2.0, now 4.0" in proc.stderr
 
 
+def test_resume_compares_the_number_of_learned_trials_whichever_of_scenario_or_settings_names_it(reference):
+    result, out = reference  # saved: the scenario's default N = 10, overridden by settings.trials = 3
+    sc, st = small_run()
+    again = learn(sc.replace(trials=3), LearnSettings(seed=7, trials=None, search=st.search), out, log=None,
+                  plots=False, resume=True)
+    assert again.resumed_from == len(result.trials) == 4
+    np.testing.assert_array_equal(again.theta, result.theta)
+    with pytest.raises(ValueError, match=r"settings\.trials: saved 3, now 4"):
+        learn(sc.replace(trials=4), LearnSettings(seed=7, trials=None, search=st.search), out, log=None, resume=True)
+
+
 def test_learn_command_resume_arguments_are_checked(tmp_path, capsys):
     from pilco_casadi.cli import main
 
