@@ -23,9 +23,10 @@
 # sum_t E[c_t] + b std[c_t], with b = -0.2 in the first learned trial rising linearly to 0 in the last, so
 # early policies are rewarded for predictions whose cost is uncertain in promising regions.
 #
-# **Settings.** Without `CI` the notebook runs the scenario's settings (100 RBF centres, 30 learned trials,
-# up to 150 optimiser iterations per search): a long run, not timed here, in which the GP grows to 1240
-# transitions; the paper reports a solution after about 90 s of experience (30 trials of 3 s). With `CI` set it runs two learned trials with 10 centres and 10
+# **Settings.** Without `CI` the notebook runs the scenario's settings (100 RBF centres, up to 40 learned
+# trials as in the reference implementation, up to 150 optimiser iterations per search): a long run, not
+# timed here, in which the GP grows to at most 1640 transitions; the paper reports a solution after about
+# 90 s of experience (about 30 trials of 3 s). With `CI` set it runs two learned trials with 10 centres and 10
 # optimiser iterations: it exercises the workflow, the exploration schedule and the plots, and it cannot
 # swing the pendubot up.
 
@@ -173,7 +174,7 @@ else:
 # curve should stay near the maximum cost (40 steps) for many trials and then fall once a trial brings
 # the outer tip above the horizontal; the exploration weight is largest in the first trials. It does so
 # on 3 of the 5 seeds of the learning benchmark; on the other two the policy keeps both links turning
-# over and the curve stays near 36 (the README's learning figures). With the CI
+# over and the curve stays near 33-36 (the README's learning figures, with 40 learned trials). With the CI
 # settings (two learned trials, 10 centres, 10 iterations) the links only swing near the bottom, the
 # actual cost stays near 40 and the predicted bands are wide, so the coverage figures printed in section 4
 # come out near 100% because the bands span almost everything, not because the model is good. The run

@@ -205,7 +205,7 @@ def _pendulum() -> Scenario:
     )
 
 
-def _two_link(name: str, action: list[str], dt: float, u_max: list[float], b0: float) -> Scenario:
+def _two_link(name: str, action: list[str], dt: float, u_max: list[float], b0: float, trials: int) -> Scenario:
     # augmented state [th1, th2, dth1, dth2, s1, c1, s2, c2]: the outer tip depends on (s1, c1, s2, c2)
     geometry = _cost.double_pendulum_tip_geometry(0.6, 0.6)
     target, W = _tip_cost(geometry, 0.5, 8, [4, 5, 6, 7], {0: math.pi, 1: math.pi})
@@ -214,7 +214,7 @@ def _two_link(name: str, action: list[str], dt: float, u_max: list[float], b0: f
         dt=dt, duration_s=3.0, mu0=np.array([0.0, 0.0, 0.0, 0.0]),
         S0=np.array([0.01, 0.01, 0.1, 0.1]) ** 2, u_max=np.array(u_max),
         cost_target=target, cost_W=W,
-        gp_inputs=[2, 3, 4, 5, 6, 7], policy_inputs=[2, 3, 4, 5, 6, 7], random_trials=1, trials=30,
+        gp_inputs=[2, 3, 4, 5, 6, 7], policy_inputs=[2, 3, 4, 5, 6, 7], random_trials=1, trials=trials,
         centres=100, b0=b0,
     )
 
@@ -222,8 +222,9 @@ def _two_link(name: str, action: list[str], dt: float, u_max: list[float], b0: f
 SCENARIOS = {
     "cartpole": _cartpole,
     "pendulum": _pendulum,
-    "pendubot": lambda: _two_link("pendubot", ["u"], 0.075, [3.5], -0.2),
-    "double-pendulum": lambda: _two_link("double_pendulum", ["u1", "u2"], 0.1, [2.0, 2.0], -0.2),
+    # N = 40 learned trials for the pendubot as in the reference implementation (the paper gives no N)
+    "pendubot": lambda: _two_link("pendubot", ["u"], 0.075, [3.5], -0.2, 40),
+    "double-pendulum": lambda: _two_link("double_pendulum", ["u1", "u2"], 0.1, [2.0, 2.0], -0.2, 30),
 }
 
 
