@@ -1,0 +1,103 @@
+"""Does a failed run's model know a better policy? Solving policies of other runs, rated by its models.
+
+Rebuilds the model that a run of ``benchmarks/learning.py`` trained before learned trial ``K`` (the GP on
+trials 0 .. K-1, warm-started from the hyperparameters the run saved for trial K), for each ``--trial``,
+and evaluates on it the predicted cost J (b = 0) of the policy that run executed in trial K and of the
+policy with which each run named by ``--policies`` solved its task (its first solved trial). Next to
+each it reports the actual cost of that solving trial on the plant. When the model rates the other runs'
+solving policies no better than its own, a better search on that model cannot find them: the model has
+no data where they go. Writes ``benchmarks/results/cross_policies.json`` (merged per run).
+
+Usage::
+
+    python3 benchmarks/cross_policies.py runs/benchmark/pendubot-n40-seed4 --trial 5 20 40 \\
+        --policies runs/benchmark/pendubot-n40-seed1 runs/benchmark/pendubot-n40-seed2 \\
+        runs/benchmark/pendubot-n40-seed3 runs/benchmark/pendubot-seed4
+
+The policies must have the run's number of RBF centres. About a minute per trial at n = 1600.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi command, before NumPy loads
+
+import numpy as np
+
+from pilco_casadi import checkpoint, learner
+from pilco_casadi.learner import LearnSettings
+from pilco_casadi.scenarios import get_scenario
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _rebuild(run: Path):
+    """The run's checkpoint, its scenario (as benchmarks/learning.py varied it) and settings, checked."""
+    ck = checkpoint.read_checkpoint(run)
+    sc = get_scenario(ck.scenario["name"]).replace(**{k: ck.scenario[k] for k in ("b0", "centres", "trials")})
+    settings = LearnSettings.from_dict(ck.settings)
+    checkpoint.check_compatible(ck, sc.to_dict(), settings.to_dict())
+    return ck, sc, settings
+
+
+def _solving_policy(run: Path, centres: int) -> tuple[int, float, np.ndarray]:
+    """(index, actual cost, policy parameters) of the run's first solved trial."""
+    summary = json.loads((run / "summary.json").read_text())
+    solved = [t for t in summary["trials"] if t["solved"]]
+    if not solved:
+        raise SystemExit(f"--policies: {run} has no solved trial")
+    theirs = checkpoint.read_checkpoint(run).scenario["centres"]
+    if theirs != centres:
+        raise SystemExit(f"--policies: {run} has {theirs} RBF centres, the model's run {centres}")
+    t = solved[0]
+    return t["index"], t["actual_cost"], np.load(run / f"prediction_{t['index']:02d}.npz")["theta"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", type=Path, help="run folder written by benchmarks/learning.py (the models)")
+    ap.add_argument("--trial", type=int, nargs="+", required=True, help="learned trials K whose models are rebuilt")
+    ap.add_argument("--policies", type=Path, nargs="+", required=True, help="run folders with a solved trial")
+    args = ap.parse_args()
+
+    ck, sc, settings = _rebuild(args.run)
+    n_learned = settings.trials or sc.trials
+    policies = {str(p): _solving_policy(p, sc.centres) for p in args.policies}
+    entry: dict = dict(
+        run=str(args.run), solving_policies={k: dict(trial=i, actual_cost=c) for k, (i, c, _) in policies.items()},
+        models=[],
+    )
+    t0 = time.perf_counter()
+    for K in args.trial:
+        if not sc.random_trials <= K < sc.random_trials + n_learned or K >= len(ck.trajectories):
+            raise SystemExit(f"--trial: expected a learned trial of the run, got {K}")
+        X, Y = learner.training_data(sc, ck.trajectories[:K])
+        saved = np.load(args.run / f"prediction_{K:02d}.npz")
+        gp = learner.fit_dynamics_model(X, Y, saved["log_hyp"], settings.gp, K, print)
+        _, fixed, value = learner.value_problem(sc, gp)
+
+        def J(theta: np.ndarray) -> float:
+            return float(value(theta=theta, b=0.0, **fixed)["J"])
+
+        model = dict(trial=K, n=int(X.shape[0]), own_policy_J=J(saved["theta"]),
+                     own_trial_actual_cost=ck.records[K]["actual_cost"],
+                     solving_policies_J={k: J(th) for k, (_, _, th) in policies.items()})
+        print(json.dumps(model), flush=True)
+        entry["models"].append(model)
+    entry.update(wall_s=time.perf_counter() - t0, machine=dict(cpus=os.cpu_count(), python=platform.python_version(),
+                                                               load_avg_1min=os.getloadavg()[0]))
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / "cross_policies.json"
+    results = json.loads(path.read_text()) if path.is_file() else {}
+    results[args.run.name] = entry
+    path.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
