@@ -82,7 +82,7 @@ def main() -> None:
         gp = learner.fit_dynamics_model(X, Y, saved["log_hyp"], settings.gp, K, print)
         _, fixed, value = learner.value_problem(sc, gp)
 
-        def J(theta: np.ndarray) -> float:
+        def J(theta: np.ndarray, value=value, fixed=fixed) -> float:
             return float(value(theta=theta, b=0.0, **fixed)["J"])
 
         model = dict(trial=K, n=int(X.shape[0]), own_policy_J=J(saved["theta"]),
