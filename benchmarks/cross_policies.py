@@ -31,19 +31,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 import numpy as np
 
 from pilco_casadi import checkpoint, learner
-from pilco_casadi.learner import LearnSettings
-from pilco_casadi.scenarios import get_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def _rebuild(run: Path):
-    """The run's checkpoint, its scenario (as benchmarks/learning.py varied it) and settings, checked."""
-    ck = checkpoint.read_checkpoint(run)
-    sc = get_scenario(ck.scenario["name"]).replace(**{k: ck.scenario[k] for k in ("b0", "centres", "trials")})
-    settings = LearnSettings.from_dict(ck.settings)
-    checkpoint.check_compatible(ck, sc.to_dict(), settings.to_dict())
-    return ck, sc, settings
 
 
 def _solving_policy(run: Path, centres: int) -> tuple[int, float, np.ndarray]:
@@ -66,7 +55,7 @@ def main() -> None:
     ap.add_argument("--policies", type=Path, nargs="+", required=True, help="run folders with a solved trial")
     args = ap.parse_args()
 
-    ck, sc, settings = _rebuild(args.run)
+    ck, sc, settings = learner.read_run(args.run)
     n_learned = settings.trials or sc.trials
     policies = {str(p): _solving_policy(p, sc.centres) for p in args.policies}
     entry: dict = dict(

@@ -28,10 +28,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 
 import numpy as np
 
-from pilco_casadi import checkpoint, learner, rollout
-from pilco_casadi.learner import LearnSettings
+from pilco_casadi import learner, rollout
 from pilco_casadi.optimize import PolicySearchSettings, minimise
-from pilco_casadi.scenarios import get_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -43,11 +41,7 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=600)
     args = ap.parse_args()
 
-    ck = checkpoint.read_checkpoint(args.run)
-    sc = get_scenario(ck.scenario["name"]).replace(
-        **{k: ck.scenario[k] for k in ("b0", "centres", "trials")})  # the settings benchmarks/learning.py varies
-    settings = LearnSettings.from_dict(ck.settings)
-    checkpoint.check_compatible(ck, sc.to_dict(), settings.to_dict())  # the run's scenario, rebuilt exactly
+    ck, sc, settings = learner.read_run(args.run)  # the run's scenario and settings, rebuilt exactly
     n_learned = settings.trials or sc.trials
     K = args.trial
     if not sc.random_trials <= K < sc.random_trials + n_learned:

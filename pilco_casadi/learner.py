@@ -41,7 +41,7 @@ from .optimize import PolicySearchSettings, minimise
 from .scenarios import Scenario, augment_states, immediate_cost
 
 __all__ = ["LearnSettings", "TrialRecord", "LearningResult", "learn", "training_data", "is_solved", "open_plant",
-           "fit_dynamics_model", "value_problem"]
+           "read_run", "fit_dynamics_model", "value_problem"]
 
 
 _PLANT_FAILURE_MODES = ("continue", "stop")
@@ -510,6 +510,29 @@ def learn(
     say(f"[{scenario.name}] {'solved after ' + format(result.experience_to_solve_s, '.1f') + ' s of experience' if result.solved else 'not solved'}"
         f"; wall time {result.wall_s:.0f} s")
     return result
+
+
+def read_run(out_dir: str | Path) -> tuple[_checkpoint.Checkpoint, Scenario, LearnSettings]:
+    """The checkpoint of a run folder with the scenario and settings it was learned with, rebuilt.
+
+    Parameters
+    ----------
+    out_dir : folder of a run of :func:`learn` (holding ``checkpoint.json``)
+
+    Returns
+    -------
+    checkpoint, scenario, settings : the scenario and settings equal the checkpoint's (checked), so
+        ``learn(scenario, settings, out_dir, resume=True)`` continues that run
+
+    Raises
+    ------
+    ValueError
+        On a damaged checkpoint or one whose scenario or settings cannot be rebuilt.
+    """
+    ck = _checkpoint.read_checkpoint(out_dir)
+    scenario, settings = Scenario.from_dict(ck.scenario), LearnSettings.from_dict(ck.settings)
+    _checkpoint.check_compatible(ck, scenario.to_dict(), settings.to_dict())
+    return ck, scenario, settings
 
 
 def fit_dynamics_model(X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray | None, settings: GPSettings, trial: int,

@@ -149,6 +149,27 @@ class Scenario:
         d = dataclasses.asdict(self)
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Scenario:
+        """The scenario of :meth:`to_dict`'s layout (e.g. a checkpoint's), validated.
+
+        Raises
+        ------
+        ValueError
+            On unknown or missing keys, naming them, and on any invalid value.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"scenario: expected a dict, got {type(data).__name__}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(data) - set(fields)
+        if unknown:
+            raise ValueError(f"scenario: unknown keys {sorted(unknown)}; known keys are {sorted(fields)}")
+        missing = {n for n, f in fields.items()
+                   if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING} - set(data)
+        if missing:
+            raise ValueError(f"scenario: missing keys {sorted(missing)}")
+        return cls(**data)
+
 
 def augment_states(states: np.ndarray, angles: list[int]) -> np.ndarray:
     """Deterministic augmentation: (N, Dx) states -> (N, Dx + 2k) [x, sin x_i, cos x_i for i in angles]."""

@@ -169,6 +169,16 @@ def test_resume_compares_the_number_of_learned_trials_whichever_of_scenario_or_s
         learn(sc.replace(trials=4), LearnSettings(seed=7, trials=None, search=st.search), out, log=None, resume=True)
 
 
+def test_read_run_rebuilds_the_scenario_and_settings_a_run_was_learned_with(reference):
+    from pilco_casadi.learner import read_run
+
+    result, out = reference
+    sc, st = small_run()
+    ck, sc_back, st_back = read_run(out)
+    assert sc_back.to_dict() == sc.to_dict() and st_back.to_dict() == st.to_dict()
+    assert ck.complete_trials == len(result.trials) == 4
+
+
 def test_learn_command_resume_arguments_are_checked(tmp_path, capsys):
     from pilco_casadi.cli import main
 

@@ -1,11 +1,12 @@
 """Scenarios are data: the built-ins carry the paper's settings, TOML files are validated key by key."""
 
+import json
 import math
 
 import numpy as np
 import pytest
 
-from pilco_casadi.scenarios import SCENARIOS, get_scenario, immediate_cost, load_scenario
+from pilco_casadi.scenarios import SCENARIOS, Scenario, get_scenario, immediate_cost, load_scenario
 
 
 def test_builtin_scenarios_carry_the_paper_settings():
@@ -14,6 +15,7 @@ def test_builtin_scenarios_carry_the_paper_settings():
     np.testing.assert_allclose(cp.S0, 0.01 * np.eye(4))
     pb = get_scenario("pendubot")
     assert (pb.dt, pb.steps, pb.u_max.tolist(), pb.b0) == (0.075, 40, [3.5], -0.2)
+    assert (pb.random_trials, pb.trials) == (1, 40)  # J and N of the reference implementation
     np.testing.assert_allclose(np.diag(pb.S0), [0.01**2, 0.01**2, 0.1**2, 0.1**2])
     dp = get_scenario("double-pendulum")
     assert (dp.U, dp.steps, dp.u_max.tolist()) == (2, 30, [2.0, 2.0])
@@ -21,6 +23,17 @@ def test_builtin_scenarios_carry_the_paper_settings():
     assert (pe.steps, pe.u_max.tolist()) == (40, [2.5])
     # GP input sizes of the paper: cart-pole 5 state features + 1 action, pendubot 6 + 1
     assert len(cp.gp_inputs) + cp.U == 6 and len(pb.gp_inputs) + pb.U == 7
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_a_scenario_comes_back_from_its_dictionary(name):
+    sc = get_scenario(name)
+    back = Scenario.from_dict(json.loads(json.dumps(sc.to_dict())))
+    assert back.to_dict() == sc.to_dict() and isinstance(back.S0, np.ndarray)
+    with pytest.raises(ValueError, match="unknown keys.*'width'"):
+        Scenario.from_dict({**sc.to_dict(), "width": 0.5})
+    with pytest.raises(ValueError, match=r"missing keys \['dt'\]"):
+        Scenario.from_dict({k: v for k, v in sc.to_dict().items() if k != "dt"})
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
