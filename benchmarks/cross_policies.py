@@ -37,13 +37,12 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 def _solving_policy(run: Path, centres: int) -> tuple[int, float, np.ndarray]:
     """(index, actual cost, policy parameters) of the run's first solved trial."""
-    summary = json.loads((run / "summary.json").read_text())
-    solved = [t for t in summary["trials"] if t["solved"]]
+    ck = checkpoint.read_checkpoint(run)
+    solved = [t for t in ck.records if t["solved"]]
     if not solved:
         raise SystemExit(f"--policies: {run} has no solved trial")
-    theirs = checkpoint.read_checkpoint(run).scenario["centres"]
-    if theirs != centres:
-        raise SystemExit(f"--policies: {run} has {theirs} RBF centres, the model's run {centres}")
+    if ck.scenario["centres"] != centres:
+        raise SystemExit(f"--policies: {run} has {ck.scenario['centres']} RBF centres, the model's run {centres}")
     t = solved[0]
     return t["index"], t["actual_cost"], np.load(run / f"prediction_{t['index']:02d}.npz")["theta"]
 
