@@ -15,8 +15,9 @@ Usage::
 
 ``--jobs 2`` runs two seeds at a time in separate processes (one per core). ``--reuse`` takes a seed whose run
 folder already holds a finished run (stopped early or through all its trials, written with the same settings)
-from that folder instead of learning it again; its wall times are those of the original run, and the entry lists it
-under ``reused_seeds``.
+from that folder instead of learning it again (the entry lists it under ``reused_seeds``), and continues a run
+that was interrupted (killed, or the machine stopped) from its last complete trial (``resumed_seeds``); the
+wall times are those of the calls that ran the trials, summed (see ``LearningResult.wall_s``).
 
 This takes hours for the paper's scenarios; it is not part of the test suite.
 """
@@ -58,24 +59,27 @@ def run_one(name: str, seed: int, args) -> dict:
         search=PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time),
     )
     out = Path(args.runs) / f"{name}{args.tag}-seed{seed}"
-    reused = args.reuse and _finished(out, sc.random_trials + (args.trials or sc.trials))
+    has_run = args.reuse and (out / "checkpoint.json").is_file()
+    reused = has_run and _finished(out, sc.random_trials + (args.trials or sc.trials))
+    resumed = has_run and not reused
+    if resumed:
+        print(f"{name} seed {seed}: continuing the interrupted run in {out}", flush=True)
     if reused:
-        # a finished run resumes to its recorded result without new trials; the resume rewrites the
-        # summary with its own wall time, so the original summary is put back
+        # a finished run resumes to its recorded result without new trials, with its recorded wall time;
+        # the resume rewrites the summary (marking it resumed), so the original one is put back
         original = (out / "summary.json").read_text()
-        original_wall_s = json.loads(original)["wall_s"]
-    res = learn(sc, settings, out, log=None if args.quiet else sys.stdout, resume=reused)
+    res = learn(sc, settings, out, log=None if args.quiet else sys.stdout, resume=has_run)
     if reused:
         _write_atomic(out / "summary.json", original)
-    wall_s = original_wall_s if reused else res.wall_s
     searches = [t.search_wall_s for t in res.trials if t.kind == "learned"]
     evaluation = success_rate(sc, res.policy, np.random.default_rng(10_000 + seed)) if res.solved else None
     return {
         "seed": seed,
         "solved": res.solved,
         "experience_to_solve_s": res.experience_to_solve_s,
-        "wall_s": wall_s,
+        "wall_s": res.wall_s,
         "reused": reused,
+        "resumed": resumed,
         "median_search_wall_s": statistics.median(searches) if searches else None,
         "success_rate_20": None if evaluation is None else evaluation.rate,
         "trials": [
@@ -106,7 +110,7 @@ def _run_logged(name: str, seed: int, args) -> dict:
     r = run_one(name, seed, args)
     print(f"{name} seed {seed}: solved={r['solved']} experience={r['experience_to_solve_s']} "
           f"wall={time.perf_counter() - t0:.0f}s success={r['success_rate_20']}"
-          + (" (reused)" if r["reused"] else ""), flush=True)
+          + (" (reused)" if r["reused"] else " (resumed)" if r["resumed"] else ""), flush=True)
     return r
 
 
@@ -142,7 +146,8 @@ def main() -> None:
     ap.add_argument("--runs", default="runs/benchmark")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--jobs", type=int, default=1, help="seeds learned at the same time, one process each")
-    ap.add_argument("--reuse", action="store_true", help="take finished runs in the run folders as they are")
+    ap.add_argument("--reuse", action="store_true", help="take finished runs in the run folders as they are and "
+                    "continue interrupted ones")
     ap.add_argument("--tag", default="", help="suffix of the result key, e.g. '-ipopt' for an optimiser comparison")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -163,6 +168,7 @@ def main() -> None:
             "settings": {k: getattr(args, k) for k in ("trials", "centres", "b0", "optimizer", "max_iter", "max_search_time")},
             "jobs": args.jobs,
             "reused_seeds": [r["seed"] for r in runs if r["reused"]],
+            "resumed_seeds": [r["seed"] for r in runs if r["resumed"]],
             "commit": commit,
             "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_avg_1min": os.getloadavg()[0]},
             "n_seeds": len(runs),

@@ -11,7 +11,9 @@ run folder. A checkpoint is two files, both written atomically (a temporary file
     ``bit_generator.state`` dict of the run's :class:`numpy.random.Generator` at the trial boundary),
     ``experience_s`` (seconds of plant interaction so far, unrounded), ``records`` (one
     :class:`~pilco_casadi.learner.TrialRecord` dict per trial), ``stop_reason`` (null, or why the run
-    stopped before its last trial), ``has_log_hyp`` (whether a GP was trained yet).
+    stopped before its last trial), ``has_log_hyp`` (whether a GP was trained yet), ``extra`` (facts not
+    needed to resume; the learner's ``wall_s``: wall time of the run up to this checkpoint, summed over
+    the calls that ran its trials).
 
 ``checkpoint_XX.npz`` (``XX`` = ``complete_trials``; ``format`` = ``"pilco-casadi.checkpoint-data/1"``)
     ``theta`` (n_theta,), the policy parameters after the last policy search (the initial policy before

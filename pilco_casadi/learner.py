@@ -178,7 +178,9 @@ class LearningResult:
     theta : (n_theta,) final policy parameters (layout of :func:`pilco_casadi.policy.pack_rbf`)
     policy : casadi.Function ``x`` (Dx,) -> ``u`` (U,), the bounded (squashed) final policy
     out_dir : where the files were written (None if nowhere)
-    wall_s : wall time of the run (of this call, when it resumed a run)
+    wall_s : wall time of the run; for a resumed run, summed over the calls of :func:`learn` that ran its
+        trials (each call counted up to its last complete trial or its end; a resume that runs no new
+        trial adds nothing)
     stop_reason : None when every planned trial ran; otherwise why the run stopped early (solved with
         ``stop_when_solved``, a plant failure with ``on_plant_failure = "stop"``, no training data)
     resumed_from : number of trials read from the checkpoint when the run was resumed, else None
@@ -356,6 +358,7 @@ def learn(
     log_hyp: np.ndarray | None = None
     stop_reason: str | None = None
     resumed_from: int | None = None
+    wall_before = 0.0  # wall time of the earlier calls that ran this run's trials
     if out is not None and out.is_dir():
         _checkpoint.remove_temporary_files(out)  # left by a write that a kill interrupted
     if resume and _checkpoint.has_checkpoint(out):
@@ -367,6 +370,7 @@ def learn(
         rng = _checkpoint.generator_from_state(ck.rng_state)
         experience, stop_reason = ck.experience_s, ck.stop_reason
         resumed_from = ck.complete_trials
+        wall_before = _wall_before(ck, out)
         say(f"[{scenario.name}] resuming {out} after {ck.complete_trials} complete trial(s) of {n_total}"
             + (f"; the run had stopped: {stop_reason}" if stop_reason else ""))
     else:
@@ -382,6 +386,10 @@ def learn(
     say(f"[{scenario.name}] {scenario.random_trials} random trial(s), then {n_learned} learned; "
         f"dt = {scenario.dt} s, T = {T} steps, {scenario.centres} RBF centres, seed {settings.seed}")
 
+    def wall_now() -> float:
+        ran_trials = len(records) > (resumed_from or 0)
+        return wall_before + (time.perf_counter() - t_run if ran_trials else 0.0)
+
     def save_checkpoint() -> None:
         if out is None:
             return
@@ -389,11 +397,12 @@ def learn(
             scenario=scenario.to_dict(), settings=settings.to_dict(), records=[asdict(r) for r in records],
             trajectories=trajectories, theta=theta, log_hyp=log_hyp,
             rng_state=_checkpoint.generator_state(rng), experience_s=experience, stop_reason=stop_reason,
+            extra={"wall_s": wall_now()},
         ))
 
     def write_summary() -> None:
         if out is not None:
-            summary = _summary(scenario, settings, records, time.perf_counter() - t_run, stop_reason, resumed_from)
+            summary = _summary(scenario, settings, records, wall_now(), stop_reason, resumed_from)
             _atomic(out / "summary.json", lambda path: path.write_text(json.dumps(summary, indent=2)))
 
     policy_fn = None
@@ -500,7 +509,7 @@ def learn(
             save_checkpoint()
     if policy_fn is None:
         policy_fn = _rollout.controller_function(_structure(scenario, 1), theta, scenario.u_max)
-    result = LearningResult(scenario, records, trajectories, theta, policy_fn, out, time.perf_counter() - t_run,
+    result = LearningResult(scenario, records, trajectories, theta, policy_fn, out, wall_now(),
                             stop_reason, resumed_from)
     if out is not None:
         _atomic(out / "policy.casadi", lambda path: policy_fn.save(str(path)))
@@ -508,8 +517,29 @@ def learn(
         if plots and trajectories:
             _plots(result)
     say(f"[{scenario.name}] {'solved after ' + format(result.experience_to_solve_s, '.1f') + ' s of experience' if result.solved else 'not solved'}"
-        f"; wall time {result.wall_s:.0f} s")
+        f"; wall time {result.wall_s:.0f} s"
+        + ("" if resumed_from is None else f" ({time.perf_counter() - t_run:.0f} s in this call)"
+           if len(records) > resumed_from else " (recorded; this call ran no trial)"))
     return result
+
+
+def _wall_before(ck: _checkpoint.Checkpoint, out: Path) -> float:
+    """Wall time of the calls that ran the checkpoint's trials.
+
+    Checkpoints record it (``extra["wall_s"]``); for one written before they did, the run's
+    ``summary.json`` gives it when it describes the same trials, else the sum of the trials' own wall
+    times (GP training, policy search, plant trial; a lower bound, without model building).
+    """
+    if "wall_s" in ck.extra:
+        return float(ck.extra["wall_s"])
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+        if len(summary["trials"]) == ck.complete_trials:
+            return float(summary["wall_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return float(sum(r.get("gp_wall_s", 0.0) + r.get("search_wall_s", 0.0) + r.get("trial_wall_s", 0.0)
+                     for r in ck.records))
 
 
 def read_run(out_dir: str | Path) -> tuple[_checkpoint.Checkpoint, Scenario, LearnSettings]:

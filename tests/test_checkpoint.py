@@ -141,6 +141,22 @@ def test_a_finished_run_resumed_is_unchanged(reference):
     for a, b in zip(result.trajectories, again.trajectories):
         assert_same_trajectory(a, b)
     np.testing.assert_array_equal(again.theta, result.theta)
+    # a resume that runs no trial adds no wall time: the run's is the one checkpointed after its last trial
+    assert 0 < again.wall_s == ckpt.read_checkpoint(out).extra["wall_s"] <= result.wall_s
+
+
+def test_a_checkpoint_without_a_wall_time_takes_the_one_of_its_summary(reference, tmp_path):
+    import shutil
+
+    result, ref_out = reference
+    out = tmp_path / "old"
+    shutil.copytree(ref_out, out)
+    meta = json.loads((out / "checkpoint.json").read_text())
+    meta["extra"] = {}  # as written before checkpoints recorded the wall time
+    (out / "checkpoint.json").write_text(json.dumps(meta))
+    sc, st = small_run()
+    summary_wall = json.loads((out / "summary.json").read_text())["wall_s"]
+    assert learn(sc, st, out, log=None, plots=False, resume=True).wall_s == summary_wall > 0
 
 
 def test_resume_refuses_another_scenario_or_other_settings(reference):
@@ -303,6 +319,8 @@ def check_resumed_equals_reference(out, reference, killed_in_trial):
     for a, b in zip(result.trajectories, loaded.trajectories):
         assert_same_trajectory(a, b)
     assert not (out / f"trial_{killed_in_trial:02d}.npz").exists()
+    wall_before_kill = loaded.extra["wall_s"]
+    assert wall_before_kill > 0
     # resumed from the command line, with scenario and settings read from the checkpoint
     proc = subprocess.run([sys.executable, "-m", "pilco_casadi.cli", "learn", "--resume", str(out)],
                           capture_output=True, text=True, timeout=300, cwd=REPO)
@@ -322,6 +340,8 @@ def check_resumed_equals_reference(out, reference, killed_in_trial):
         assert float(policy(x)) == float(ref_policy(x))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["resumed_from"] == killed_in_trial
+    # the run's wall time goes on from the killed call's: the resumed call adds to it
+    assert wall_before_kill < final.extra["wall_s"] <= summary["wall_s"]
     ref_summary = json.loads((ref_out / "summary.json").read_text())
     for key in ("actual_cost", "predicted_cost", "experience_s", "steps", "search_iterations"):
         assert [t[key] for t in summary["trials"]] == [t[key] for t in ref_summary["trials"]], key
