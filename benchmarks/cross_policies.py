@@ -1,7 +1,9 @@
 """Does a failed run's model know a better policy? Solving policies of other runs, rated by its models.
 
 Rebuilds the model that a run of ``benchmarks/learning.py`` trained before learned trial ``K`` (the GP on
-trials 0 .. K-1, warm-started from the hyperparameters the run saved for trial K), for each ``--trial``,
+trials 0 .. K-1 with the hyperparameters the run saved for trial K, through
+``pilco_casadi.learner.trial_model``; a sparse model of a run that did not save its inducing inputs is
+trained again from them, and the entry's ``model_exact`` is then false), for each ``--trial``,
 and evaluates on it the predicted cost J (b = 0) of the policy that run executed in trial K and of the
 policy with which each run named by ``--policies`` solved its task (its first solved trial). Next to
 each it reports the actual cost of that solving trial on the plant. When the model rates the other runs'
@@ -29,6 +31,7 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi command, before NumPy loads
 
 import numpy as np
+from _results import merge_entry  # benchmarks/_results.py, beside this script
 
 from pilco_casadi import checkpoint, learner
 
@@ -54,8 +57,7 @@ def main() -> None:
     ap.add_argument("--policies", type=Path, nargs="+", required=True, help="run folders with a solved trial")
     args = ap.parse_args()
 
-    ck, sc, settings = learner.read_run(args.run)
-    n_learned = settings.trials or sc.trials
+    ck, sc, _ = learner.read_run(args.run)
     policies = {str(p): _solving_policy(p, sc.centres) for p in args.policies}
     entry: dict = dict(
         run=str(args.run), solving_policies={k: dict(trial=i, actual_cost=c) for k, (i, c, _) in policies.items()},
@@ -63,28 +65,22 @@ def main() -> None:
     )
     t0 = time.perf_counter()
     for K in args.trial:
-        if not sc.random_trials <= K < sc.random_trials + n_learned or K >= len(ck.trajectories):
-            raise SystemExit(f"--trial: expected a learned trial of the run, got {K}")
-        X, Y = learner.training_data(sc, ck.trajectories[:K])
-        saved = np.load(args.run / f"prediction_{K:02d}.npz")
-        gp = learner.fit_dynamics_model(X, Y, saved["log_hyp"], settings.gp, K, print)
-        _, fixed, value = learner.value_problem(sc, gp)
+        try:
+            tm = learner.trial_model(args.run, K, say=print)
+        except ValueError as exc:
+            raise SystemExit(f"--trial: {exc}") from None
 
-        def J(theta: np.ndarray, value=value, fixed=fixed) -> float:
-            return float(value(theta=theta, b=0.0, **fixed)["J"])
+        def J(theta: np.ndarray, tm=tm) -> float:
+            return tm.objective(theta, b=0.0)[0]
 
-        model = dict(trial=K, n=int(X.shape[0]), own_policy_J=J(saved["theta"]),
+        model = dict(trial=K, n=tm.n, model_exact=tm.exact, own_policy_J=J(tm.theta),
                      own_trial_actual_cost=ck.records[K]["actual_cost"],
                      solving_policies_J={k: J(th) for k, (_, _, th) in policies.items()})
         print(json.dumps(model), flush=True)
         entry["models"].append(model)
     entry.update(wall_s=time.perf_counter() - t0, machine=dict(cpus=os.cpu_count(), python=platform.python_version(),
                                                                load_avg_1min=os.getloadavg()[0]))
-    RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / "cross_policies.json"
-    results = json.loads(path.read_text()) if path.is_file() else {}
-    results[args.run.name] = entry
-    path.write_text(json.dumps(results, indent=2) + "\n")
+    merge_entry(RESULTS / "cross_policies.json", args.run.name, entry)
 
 
 if __name__ == "__main__":

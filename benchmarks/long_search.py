@@ -1,7 +1,9 @@
 """Longer policy search at one trial of a finished learning run: is the search short, or the objective flat?
 
 Rebuilds the model that a run of ``benchmarks/learning.py`` trained before learned trial ``K`` (the GP on
-trials 0 .. K-1, warm-started from the hyperparameters the run saved for trial K), then searches from the
+trials 0 .. K-1 with the hyperparameters the run saved for trial K, through
+``pilco_casadi.learner.trial_model``; a sparse model of a run that did not save its inducing inputs is
+trained again from them, and the entry's ``model_exact`` is then false), then searches from the
 policy the run had before that trial (the warm start of the run's own search) with a larger iteration
 cap, with the run's exploration weight b. It reports the objective at the start, after the run's cap
 (150 iterations) and at the end, and writes them to ``benchmarks/results/long_search.json`` (merged per run
@@ -26,9 +28,9 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi command, before NumPy loads
 
-import numpy as np
+from _results import merge_entry  # benchmarks/_results.py, beside this script
 
-from pilco_casadi import learner, rollout
+from pilco_casadi import learner
 from pilco_casadi.optimize import PolicySearchSettings, minimise
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -41,25 +43,13 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=600)
     args = ap.parse_args()
 
-    ck, sc, settings = learner.read_run(args.run)  # the run's scenario and settings, rebuilt exactly
-    n_learned = settings.trials or sc.trials
-    K = args.trial
-    if not sc.random_trials <= K < sc.random_trials + n_learned:
-        raise SystemExit(f"--trial: expected a learned trial in [{sc.random_trials}, {sc.random_trials + n_learned}), got {K}")
-    start = args.run / f"prediction_{K - 1:02d}.npz"
-    if K == sc.random_trials or not start.is_file():
-        raise SystemExit(f"--trial: expected a trial after the first learned one, whose warm start {start} exists")
-    X, Y = learner.training_data(sc, ck.trajectories[:K])
-    log_hyp = np.load(args.run / f"prediction_{K:02d}.npz")["log_hyp"]
-    gp = learner.fit_dynamics_model(X, Y, log_hyp, settings.gp, K, print)
-    _, fixed, value = learner.value_problem(sc, gp)
-    b = rollout.exploration_weight(K - sc.random_trials, n_learned, sc.b0)
-
-    def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:
-        r = value(theta=theta, b=b, **fixed)
-        return float(r["J"]), np.asarray(r["dJ"]).ravel()
-
-    theta0 = np.load(start)["theta"]
+    try:
+        model = learner.trial_model(args.run, args.trial, say=print)  # the run's model, rebuilt exactly
+    except ValueError as exc:
+        raise SystemExit(f"--trial: {exc}") from None
+    if model.theta_before is None:
+        raise SystemExit("--trial: expected a trial after the first learned one, with the run's warm start")
+    fun, theta0 = model.objective, model.theta_before
 
     def progress(n_eval: int, v: float, best: float) -> None:
         if n_eval % 50 == 0:
@@ -69,17 +59,13 @@ def main() -> None:
     short = minimise(fun, theta0, PolicySearchSettings(max_iter=150, max_time_s=1e5))
     res = minimise(fun, theta0, PolicySearchSettings(max_iter=args.max_iter, max_time_s=1e5), callback=progress)
     entry = dict(
-        run=str(args.run), trial=K, n=int(X.shape[0]), b=b, J_start=fun(theta0)[0], J_150_iterations=short.value,
-        iterations=res.n_iter, evaluations=res.n_eval, J_end=res.value, message=res.message,
-        wall_s=time.perf_counter() - t0, machine=dict(cpus=os.cpu_count(), python=platform.python_version(),
-                                                      load_avg_1min=os.getloadavg()[0]),
+        run=str(args.run), trial=model.trial, n=model.n, model_exact=model.exact, b=model.b, J_start=fun(theta0)[0],
+        J_150_iterations=short.value, iterations=res.n_iter, evaluations=res.n_eval, J_end=res.value,
+        message=res.message, wall_s=time.perf_counter() - t0,
+        machine=dict(cpus=os.cpu_count(), python=platform.python_version(), load_avg_1min=os.getloadavg()[0]),
     )
     print(json.dumps(entry, indent=2))
-    RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / "long_search.json"
-    results = json.loads(path.read_text()) if path.is_file() else {}
-    results[f"{args.run.name}/trial{K}"] = entry
-    path.write_text(json.dumps(results, indent=2) + "\n")
+    merge_entry(RESULTS / "long_search.json", f"{args.run.name}/trial{model.trial}", entry)
 
 
 if __name__ == "__main__":

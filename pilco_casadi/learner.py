@@ -29,6 +29,7 @@ from typing import Any, TextIO
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from . import checkpoint as _checkpoint
 from . import compiled as _compiled
@@ -36,12 +37,12 @@ from . import moments as _moments
 from . import policy as _policy
 from . import rollout as _rollout
 from . import sparse_gp as _sparse_gp
-from .gp import CholeskyError, GPModel, GPSettings
+from .gp import CholeskyError, GPModel, GPSettings, SparseGPModel
 from .optimize import PolicySearchSettings, minimise
 from .scenarios import Scenario, augment_states, immediate_cost
 
 __all__ = ["LearnSettings", "TrialRecord", "LearningResult", "learn", "training_data", "is_solved", "open_plant",
-           "read_run", "fit_dynamics_model", "value_problem"]
+           "read_run", "TrialModel", "trial_model", "fit_dynamics_model", "value_problem"]
 
 
 _PLANT_FAILURE_MODES = ("continue", "stop")
@@ -499,7 +500,7 @@ def learn(
                     _atomic(out / f"prediction_{rec.index:02d}.npz", lambda path: np.savez(
                         path, M=np.asarray(pred["M"]).T, S=np.asarray(pred["S"]),
                         cost_mean=np.asarray(pred["cost_mean"]).ravel(), cost_var=np.asarray(pred["cost_var"]).ravel(),
-                        theta=theta, log_hyp=log_hyp))
+                        theta=theta, log_hyp=log_hyp, **_inducing_inputs(gp)))
                 if settings.stop_when_solved and rec.solved:
                     stop_reason = f"trial {rec.index} solved the task (stop_when_solved)"
             if rec.failed and settings.on_plant_failure == "stop":
@@ -563,6 +564,114 @@ def read_run(out_dir: str | Path) -> tuple[_checkpoint.Checkpoint, Scenario, Lea
     scenario, settings = Scenario.from_dict(ck.scenario), LearnSettings.from_dict(ck.settings)
     _checkpoint.check_compatible(ck, scenario.to_dict(), settings.to_dict())
     return ck, scenario, settings
+
+
+@dataclass
+class TrialModel:
+    """The dynamics model of one learned trial of a run and the policy-search objective on it.
+
+    Attributes
+    ----------
+    trial : index K of the learned trial (random trials counted)
+    n : number of training transitions (those of the trials before K)
+    gp : the model (:class:`~pilco_casadi.gp.GPModel`, or the sparse model above 300 points)
+    exact : True when ``gp`` is the run's model itself (its saved hyperparameters, and inducing inputs for
+        the sparse model); False for a sparse model of a run that did not save its inducing inputs, which
+        is trained again from the saved hyperparameters
+    b : exploration weight (eq. 5) of the run's search at this trial
+    theta : (n_theta,) policy parameters the run's search found at this trial, executed in trial K
+    theta_before : (n_theta,) policy parameters the search started from (the previous trial's result;
+        None for the first learned trial, which starts from the initial policy)
+    structure : the horizon structure of ``value`` (GP data padded to the learner's size bucket)
+    fixed : the fixed inputs of ``value`` (start distribution, bounds, cost, GP data)
+    value : casadi.Function of ``theta``, ``b`` and ``**fixed`` with outputs ``J`` and ``dJ`` (the
+        learner's compiled kernels unless ``PILCO_CASADI_NO_COMPILE=1``)
+    """
+
+    trial: int
+    n: int
+    gp: Any
+    exact: bool
+    b: float
+    theta: np.ndarray
+    theta_before: np.ndarray | None
+    structure: _rollout.Structure
+    fixed: dict[str, ca.DM]
+    value: ca.Function
+
+    def objective(self, theta: npt.ArrayLike, b: float | None = None) -> tuple[float, np.ndarray]:
+        """Value of eq. 5 and its gradient at ``theta`` (n_theta,), with the trial's ``b`` unless given."""
+        r = self.value(theta=np.asarray(theta, dtype=float), b=self.b if b is None else float(b), **self.fixed)
+        return float(r["J"]), np.asarray(r["dJ"]).ravel()
+
+    def predict(self, theta: npt.ArrayLike) -> dict[str, np.ndarray]:
+        """The model's prediction of the horizon under the policy ``theta`` (n_theta,), as the learner
+        computes it for ``prediction_KK.npz``: ``M`` (T+1, E), ``S`` (T+1, E, E), ``cost_mean`` and
+        ``cost_var`` (T+1,), and ``J``, the sum of the expected costs of steps 1..T (b = 0)."""
+        policy = _policy.unpack_rbf(ca.DM(np.asarray(theta, dtype=float)), _policy_shape(self.structure))
+        r = _rollout.horizon_function(self.structure)(
+            **self.fixed, b=0, **dict(zip(("centres", "targets", "log_ell"), policy)))
+        cost_mean = np.asarray(r["cost_mean"]).ravel()
+        return dict(M=np.asarray(r["M"]).T, S=np.asarray(r["S"]), cost_mean=cost_mean,
+                    cost_var=np.asarray(r["cost_var"]).ravel(), J=float(np.sum(cost_mean[1:])))
+
+
+def trial_model(out_dir: str | Path, trial: int, say: Callable[[str], None] = lambda text: None) -> TrialModel:
+    """The dynamics model a run trained for its learned trial ``trial``, and the objective on it.
+
+    The model is conditioned on the transitions of the trials before ``trial`` with the hyperparameters
+    (and, for the sparse model, the inducing inputs) the run saved for that trial in
+    ``prediction_KK.npz``, so it predicts what the run's model predicted; a sparse model of a run written
+    before the inducing inputs were saved is trained again from those hyperparameters
+    (``TrialModel.exact`` is then False). The objective is the learner's (same horizon, cost, start
+    distribution and exploration weight).
+
+    Parameters
+    ----------
+    out_dir : folder of a run of :func:`learn` (holding ``checkpoint.json`` and ``prediction_KK.npz``)
+    trial : index K of a learned trial that the run completed
+    say : receives warnings of the GP training (as the learner's log does)
+
+    Raises
+    ------
+    ValueError
+        When ``trial`` is not a completed learned trial of the run, or its prediction file is missing.
+    """
+    out = Path(out_dir)
+    ck, scenario, settings = read_run(out)
+    n_learned = scenario.trials if settings.trials is None else settings.trials
+    K = int(trial)
+    if K != trial or not scenario.random_trials <= K < min(ck.complete_trials, scenario.random_trials + n_learned):
+        raise ValueError(f"trial: expected a completed learned trial of {out}, in [{scenario.random_trials}, "
+                         f"{min(ck.complete_trials, scenario.random_trials + n_learned)}), got {trial!r}")
+    path = out / f"prediction_{K:02d}.npz"
+    if not path.is_file():
+        raise ValueError(f"trial: {path} is missing, so the model of trial {K} cannot be rebuilt")
+    with np.load(path, allow_pickle=False) as saved:
+        theta, log_hyp = np.array(saved["theta"]), np.array(saved["log_hyp"])
+        inducing = np.array(saved["inducing"]) if "inducing" in saved.files else None
+    before = out / f"prediction_{K - 1:02d}.npz"
+    theta_before = None
+    if K > scenario.random_trials and before.is_file():
+        with np.load(before, allow_pickle=False) as saved:
+            theta_before = np.array(saved["theta"])
+    X, Y = training_data(scenario, ck.trajectories[:K])
+    exact = True
+    if not _sparse_gp.use_sparse(X.shape[0]):
+        gp = GPModel(settings.gp).set_hyperparameters(X, Y, log_hyp)
+    elif inducing is not None:
+        gp = SparseGPModel(_sparse_gp.FITCTrainSettings().sparse).set_hyperparameters(X, Y, log_hyp, inducing)
+    else:
+        gp, exact = fit_dynamics_model(X, Y, log_hyp, settings.gp, K, say), False
+    structure, fixed, value = value_problem(scenario, gp)
+    b = _rollout.exploration_weight(K - scenario.random_trials, n_learned, scenario.b0)
+    return TrialModel(trial=K, n=int(X.shape[0]), gp=gp, exact=exact, b=b, theta=theta, theta_before=theta_before,
+                      structure=structure, fixed=fixed, value=value)
+
+
+def _inducing_inputs(gp) -> dict[str, np.ndarray]:
+    """``{"inducing": Z}`` (M, D) of a sparse model, for the prediction file; {} for the full GP."""
+    return {"inducing": np.asarray(gp.inducing_)} if isinstance(gp, SparseGPModel) else {}
 
 
 def fit_dynamics_model(X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray | None, settings: GPSettings, trial: int,

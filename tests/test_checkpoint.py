@@ -361,3 +361,51 @@ def test_run_killed_during_a_trial_resumes_to_the_uninterrupted_result(tmp_path,
     out, marker = run_and_kill(tmp_path, "trial", "trial 2 running", 0.15)
     assert marker.read_text() == "trial 2 running"  # killed inside the trial, not after it
     check_resumed_equals_reference(out, reference, killed_in_trial=2)
+
+
+def test_trial_model_rebuilds_the_model_and_prediction_of_a_learned_trial(reference):
+    from pilco_casadi.learner import trial_model
+
+    result, out = reference
+    for K in (1, 3):
+        model = trial_model(out, K)
+        assert model.exact and model.n == sum(t.n_steps for t in result.trajectories[:K])
+        assert model.b == result.trials[K].exploration_b
+        np.testing.assert_array_equal(model.theta, np.load(out / f"prediction_{K:02d}.npz")["theta"])
+        # the run's own model (its saved hyperparameters): the prediction of the policy it executed is the
+        # run's, to the last bit
+        saved = np.load(out / f"prediction_{K:02d}.npz")
+        pred = model.predict(model.theta)
+        assert pred["J"] == result.trials[K].predicted_cost
+        for key in ("M", "S", "cost_mean", "cost_var"):
+            np.testing.assert_array_equal(pred[key], saved[key], err_msg=key)
+        # the search objective with b = 0 is the same sum through the compiled kernels: their summation
+        # order and vector exp differ at 1e-16, and this model's large weights beta (signal-to-noise ratio
+        # about 600) amplify that through the 20 steps; measured here: 4e-7 relative at K = 3
+        J, dJ = model.objective(model.theta, b=0.0)
+        assert J == pytest.approx(pred["J"], rel=1e-5)
+        assert dJ.shape == model.theta.shape
+    assert trial_model(out, 1).theta_before is None  # the first learned search starts from the initial policy
+    np.testing.assert_array_equal(trial_model(out, 2).theta_before, trial_model(out, 1).theta)
+    for bad in (0, 4, 2.5):  # the random trial, a trial the run does not have, not an index
+        with pytest.raises(ValueError, match="trial: expected a completed learned trial"):
+            trial_model(out, bad)
+
+
+@pytest.mark.slow
+def test_trial_model_of_a_sparse_model_uses_the_saved_inducing_inputs(tmp_path):
+    from pilco_casadi.learner import trial_model
+
+    # 8 random trials of 40 steps: the learned trial's model has n = 320 > 300 points, so it is FITC
+    sc = get_scenario("pendulum").replace(centres=10, random_trials=8)
+    st = LearnSettings(seed=3, trials=1, search=PolicySearchSettings(max_iter=10, max_time_s=1e4))
+    result = learn(sc, st, tmp_path, log=None, plots=False)
+    saved = np.load(tmp_path / "prediction_08.npz")
+    assert saved["inducing"].shape == (300, 4)
+    model = trial_model(tmp_path, 8)
+    assert model.exact and model.n == 320
+    np.testing.assert_array_equal(model.gp.inducing_, saved["inducing"])
+    assert model.predict(model.theta)["J"] == result.trials[8].predicted_cost
+    # a run written before the inducing inputs were saved: the sparse model is trained again
+    np.savez(tmp_path / "prediction_08.npz", **{k: saved[k] for k in saved.files if k != "inducing"})
+    assert not trial_model(tmp_path, 8).exact
