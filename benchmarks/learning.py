@@ -83,8 +83,8 @@ def run_one(name: str, seed: int, args) -> dict:
         "median_search_wall_s": statistics.median(searches) if searches else None,
         "success_rate_20": None if evaluation is None else evaluation.rate,
         "trials": [
-            {k: getattr(t, k) for k in ("kind", "experience_s", "predicted_cost", "actual_cost", "solved",
-                                         "gp_wall_s", "search_wall_s", "search_iterations")}
+            {k: getattr(t, k) for k in ("kind", "experience_s", "predicted_cost", "actual_cost", "predicted_lost_s",
+                                         "solved", "gp_wall_s", "search_wall_s", "search_iterations")}
             for t in res.trials
         ],
         "run_dir": str(out),

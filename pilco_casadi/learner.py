@@ -149,6 +149,10 @@ class TrialRecord:
 
     ``predicted_cost`` and ``actual_cost`` are sums over t = 1..T of the expected (moment matching) and the
     immediate (true state) saturating costs; they are None for random trials where nothing was predicted.
+    ``predicted_lost_s`` is the time in the trial at which the prediction loses track of an angle (its
+    standard deviation exceeds pi/2, :func:`pilco_casadi.rollout.lost_track_step`); None when it tracks
+    every angle to the end of the horizon, for random trials and for scenarios without angles. A run
+    that learns pushes it later trial by trial; one that stalls repeats it.
     """
 
     index: int
@@ -165,6 +169,7 @@ class TrialRecord:
     search_message: str = ""
     trial_wall_s: float = 0.0
     failed: str | None = None
+    predicted_lost_s: float | None = None
 
 
 @dataclass
@@ -430,6 +435,8 @@ def learn(
                 _atomic(out / f"trial_{rec.index:02d}.npz", tr.save)
             status = "SOLVED" if rec.solved else "not solved"
             pred = "" if rec.predicted_cost is None else f"predicted {rec.predicted_cost:7.3f}, "
+            if rec.predicted_lost_s is not None:
+                pred += f"model loses track of the angles at {rec.predicted_lost_s:.2f} s, "
             say(f"  trial {rec.index:2d} ({kind}): {pred}actual cost {rec.actual_cost:7.3f}, "
                 f"experience {rec.experience_s:6.1f} s, {status}" + (f", FAILED: {rec.failed}" if rec.failed else ""))
             return rec
@@ -493,8 +500,10 @@ def learn(
                 policy_fn = _rollout.controller_function(structure, theta, scenario.u_max)
                 tr, wall = run_trial(_as_callable(policy_fn))
                 predicted = _finite_or_none(float(np.sum(np.asarray(pred["cost_mean"]).ravel()[1:])))
+                lost = _rollout.lost_track_step(
+                    np.asarray(pred["S"]).reshape(scenario.Dx, T + 1, scenario.Dx).transpose(1, 0, 2), scenario.angles)
                 rec = record(tr, "learned", wall, predicted_cost=predicted, exploration_b=b, gp_wall_s=gp_wall,
-                             **search)
+                             predicted_lost_s=None if lost is None else round(lost * scenario.dt, 10), **search)
                 if out is not None:
                     _atomic(out / "policy.casadi", lambda path: policy_fn.save(str(path)))
                     _atomic(out / f"prediction_{rec.index:02d}.npz", lambda path: np.savez(

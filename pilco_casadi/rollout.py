@@ -46,6 +46,7 @@ __all__ = [
     "value_function",
     "predict_trajectory",
     "exploration_weight",
+    "lost_track_step",
     "gp_input_index",
     "controller_function",
 ]
@@ -547,6 +548,36 @@ def exploration_weight(trial: int, n_trials: int, b0: float) -> float:
     if n_trials == 1:
         return 0.0
     return float(b0) * (1.0 - trial / (n_trials - 1))
+
+
+def lost_track_step(S: np.ndarray, angles, max_std: float = np.pi / 2) -> int | None:
+    """First step at which a predicted state distribution has lost track of an angle.
+
+    An angle whose predicted standard deviation exceeds ``max_std`` (pi/2 by default) has a Gaussian that
+    wraps around the circle: its sin and cos moments tend to those of an angle spread over the whole
+    circle, and the predicted cost to the cost of such a spread (for the pendubot's tip cost of width
+    0.5 m: 0.864 per step, against 1 for the links hanging down; see ``benchmarks/lost_track.py``).
+
+    Parameters
+    ----------
+    S : (T+1, E, E) array, predicted covariances of steps 0..T (as ``predict_trajectory`` returns them)
+    angles : sequence of int, indices of the angles among the E states
+    max_std : float, standard deviation (rad) beyond which an angle counts as lost
+
+    Returns
+    -------
+    int or None
+        The first such step t, or None when no angle is lost within the horizon (or there are none).
+    """
+    S = np.asarray(S, dtype=float)
+    if S.ndim != 3 or S.shape[1] != S.shape[2]:
+        raise ValueError(f"S: expected a (T+1, E, E) array, got shape {S.shape}")
+    idx = as_index_list("angles", angles, S.shape[1])
+    if not idx:
+        return None
+    std = np.sqrt(np.maximum(np.diagonal(S, axis1=1, axis2=2)[:, idx], 0.0))
+    over = np.flatnonzero(np.any(std > max_std, axis=1))
+    return int(over[0]) if over.size else None
 
 
 def _structure_from_arrays(X, Y, log_hyp, policy, mu0, T, angles, gp_inputs, policy_inputs) -> Structure:

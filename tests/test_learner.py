@@ -59,6 +59,14 @@ def test_pendulum_swing_up_is_learned_on_its_fmu(tmp_path):
     policy = ca.Function.load(str(tmp_path / "policy.casadi"))
     u = np.asarray(policy(np.array([0.3, -1.0]))).ravel()
     assert u.shape == (1,) and abs(u[0]) <= sc.u_max[0]
+    # each learned trial records when its prediction loses track of the angle, from its saved prediction
+    from pilco_casadi.rollout import lost_track_step
+
+    for rec in result.trials[1:]:
+        S = np.load(tmp_path / f"prediction_{rec.index:02d}.npz")["S"].reshape(2, sc.steps + 1, 2).transpose(1, 0, 2)
+        step = lost_track_step(S, sc.angles)
+        assert rec.predicted_lost_s == (None if step is None else pytest.approx(step * sc.dt, abs=1e-9))
+    assert result.trials[0].predicted_lost_s is None  # nothing is predicted for the random trial
     # the last trial's immediate cost in its last second is what `solved` says
     last = Trajectory.load(tmp_path / f"trial_{len(result.trials) - 1:02d}.npz")
     assert is_solved(sc, last.times, last.costs)

@@ -5,7 +5,13 @@ import pytest
 
 from pilco_casadi import policy as P
 from pilco_casadi.gp import kernel_factors, se_kernel
-from pilco_casadi.rollout import Structure, controller_function, exploration_weight, predict_trajectory
+from pilco_casadi.rollout import (
+    Structure,
+    controller_function,
+    exploration_weight,
+    lost_track_step,
+    predict_trajectory,
+)
 from pilco_casadi.scenarios import get_scenario
 
 ANGLES, GP_IN, POL_IN = [2], [0, 1, 3, 4, 5], [0, 1, 3, 4, 5]  # cart-pole layout
@@ -97,6 +103,18 @@ def test_exploration_weight_goes_linearly_from_b0_to_zero():
     assert exploration_weight(0, 1, -0.2) == 0.0
     with pytest.raises(ValueError, match="trial"):
         exploration_weight(5, 5, -0.2)
+
+
+def test_the_prediction_loses_track_at_the_first_step_an_angle_spreads_beyond_a_quarter_turn():
+    std = np.array([[0.01, 0.1, 0.01], [0.2, 50.0, 0.3], [0.4, 50.0, 1.5], [0.5, 50.0, 1.6], [9.0, 50.0, 9.0]])
+    S = np.stack([np.diag(s**2) for s in std])  # (T+1, E, E): states 0 and 2 are angles, 1 is a rate
+    assert lost_track_step(S, [0, 2]) == 3  # 1.6 > pi/2 = 1.571; the rate's spread does not count
+    assert lost_track_step(S, [0]) == 4
+    assert lost_track_step(S[:4], [0]) is None  # tracked to the end of the horizon
+    assert lost_track_step(S, []) is None  # a scenario without angles
+    assert lost_track_step(S, [0, 2], max_std=0.25) == 1  # 0.3 > 0.25
+    with pytest.raises(ValueError, match="S: expected a"):
+        lost_track_step(S[0], [0])
 
 
 def test_bad_input_names_the_argument():
