@@ -55,7 +55,7 @@ def run_one(name: str, seed: int, args) -> dict:
     if args.b0 is not None:
         sc = sc.replace(b0=args.b0)
     settings = LearnSettings(
-        seed=seed, trials=args.trials, stop_when_solved=not args.all_trials,
+        seed=seed, trials=args.trials, stop_when_solved=not args.all_trials, stall_trials=args.stall_trials,
         search=PolicySearchSettings(method=args.optimizer, max_iter=args.max_iter, max_time_s=args.max_search_time),
     )
     out = Path(args.runs) / f"{name}{args.tag}-seed{seed}"
@@ -143,6 +143,9 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=150)
     ap.add_argument("--max-search-time", type=float, default=600.0)
     ap.add_argument("--all-trials", action="store_true", help="do not stop at the first solved trial")
+    ap.add_argument("--stall-trials", type=int, default=0, help="restart the policy search from a fresh initial "
+                    "policy after this many learned trials with predicted costs within 0.5 (LearnSettings."
+                    "stall_trials; 0: never); use with --tag")
     ap.add_argument("--runs", default="runs/benchmark")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--jobs", type=int, default=1, help="seeds learned at the same time, one process each")
@@ -165,7 +168,8 @@ def main() -> None:
             runs = [_run_logged(name, seed, args) for seed in args.seeds]
         solved = [r for r in runs if r["solved"]]
         entry = {
-            "settings": {k: getattr(args, k) for k in ("trials", "centres", "b0", "optimizer", "max_iter", "max_search_time")},
+            "settings": {k: getattr(args, k) for k in ("trials", "centres", "b0", "optimizer", "max_iter", "max_search_time",
+                                                       "stall_trials")},
             "jobs": args.jobs,
             "reused_seeds": [r["seed"] for r in runs if r["reused"]],
             "resumed_seeds": [r["seed"] for r in runs if r["resumed"]],

@@ -63,6 +63,14 @@ class LearnSettings:
     on_plant_failure : what to do when the FMU fails during a trial: ``"continue"`` (the trial is recorded as
         failed with the message and the data up to the failure, and learning goes on) or ``"stop"`` (the
         same record, then the run ends cleanly with ``LearningResult.stop_reason`` saying why)
+    stall_trials : restart on a stall (0, the default: never, as in the paper): when the predicted costs of
+        the last ``stall_trials`` learned trials (counted since the last restart) span at most
+        ``stall_tolerance`` and none was solved, the next policy search starts from a fresh initial policy
+        instead of the previous one, and the policy it finds is the one executed. A run that stalls keeps
+        executing one policy whose prediction loses track of the angles at the same step
+        (``TrialRecord.predicted_lost_s``), so its data no longer change its model; a new start gives the
+        search another local optimum, and the plant other data.
+    stall_tolerance : span of predicted cost that counts as a stall (same units as the cost)
     """
 
     seed: int = 0
@@ -71,6 +79,8 @@ class LearnSettings:
     gp: GPSettings = field(default_factory=GPSettings)
     stop_when_solved: bool = False
     on_plant_failure: str = "continue"
+    stall_trials: int = 0
+    stall_tolerance: float = 0.5
 
     def __post_init__(self) -> None:
         self.validate()
@@ -99,6 +109,12 @@ class LearnSettings:
             raise ValueError(f"stop_when_solved: expected True or False, got {self.stop_when_solved!r}")
         if self.on_plant_failure not in _PLANT_FAILURE_MODES:
             raise ValueError(f"on_plant_failure: expected one of {_PLANT_FAILURE_MODES}, got {self.on_plant_failure!r}")
+        if isinstance(self.stall_trials, bool) or not isinstance(self.stall_trials, (int, np.integer)) \
+                or self.stall_trials < 0 or self.stall_trials == 1:
+            raise ValueError(f"stall_trials: expected 0 (never restart) or an integer >= 2, got {self.stall_trials!r}")
+        if isinstance(self.stall_tolerance, bool) or not isinstance(self.stall_tolerance, (int, float, np.floating)) \
+                or not (np.isfinite(self.stall_tolerance) and self.stall_tolerance >= 0):
+            raise ValueError(f"stall_tolerance: expected a finite number >= 0, got {self.stall_tolerance!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable nested dictionary (the layout stored in checkpoints).
@@ -369,7 +385,7 @@ def learn(
         _checkpoint.remove_temporary_files(out)  # left by a write that a kill interrupted
     if resume and _checkpoint.has_checkpoint(out):
         ck = _checkpoint.read_checkpoint(out)
-        _checkpoint.check_compatible(ck, scenario.to_dict(), settings.to_dict())
+        _checkpoint.check_compatible(_with_current_defaults(ck), scenario.to_dict(), settings.to_dict())
         records = [TrialRecord(**r) for r in ck.records]
         trajectories = list(ck.trajectories)
         theta, log_hyp = ck.theta, ck.log_hyp
@@ -470,9 +486,14 @@ def learn(
                     if n_eval % 10 == 0:
                         say(f"    policy search: {n_eval:4d} evaluations, J = {v:9.4f}, best {best:9.4f}")
 
-                restart = ""
+                restart, start = "", theta
+                stall = _stall(records, settings)
+                if stall:
+                    start = _initial_policy(scenario, rng)
+                    restart = f"{_STALL_RESTART} ({stall}): "
+                    say(f"  stall: {stall}; the policy search starts from a fresh initial policy")
                 try:
-                    res = minimise(fun, theta, settings.search, callback=progress)
+                    res = minimise(fun, start, settings.search, callback=progress)
                 except ValueError as exc:
                     # not finite at the current policy (e.g. the new model predicts NaN there): start once
                     # from a fresh initial policy; if that fails too, keep the policy and gather more data
@@ -571,8 +592,15 @@ def read_run(out_dir: str | Path) -> tuple[_checkpoint.Checkpoint, Scenario, Lea
     """
     ck = _checkpoint.read_checkpoint(out_dir)
     scenario, settings = Scenario.from_dict(ck.scenario), LearnSettings.from_dict(ck.settings)
-    _checkpoint.check_compatible(ck, scenario.to_dict(), settings.to_dict())
+    _checkpoint.check_compatible(_with_current_defaults(ck), scenario.to_dict(), settings.to_dict())
     return ck, scenario, settings
+
+
+def _with_current_defaults(ck: _checkpoint.Checkpoint) -> _checkpoint.Checkpoint:
+    """The checkpoint with its scenario and settings completed by the defaults of fields added since it was
+    written (a field's default keeps the behaviour from before it existed, so the run is the same run)."""
+    return dataclasses.replace(ck, scenario=Scenario.from_dict(ck.scenario).to_dict(),
+                               settings=LearnSettings.from_dict(ck.settings).to_dict())
 
 
 @dataclass
@@ -732,6 +760,27 @@ def _train_gp(X: np.ndarray, Y: np.ndarray, log_hyp: np.ndarray | None, settings
         return GPModel(settings).fit(X, Y, log_hyp0=None)
     except CholeskyError as exc:
         raise CholeskyError(f"trial {trial}: GP training on n = {X.shape[0]} points failed: {exc}") from exc
+
+
+_STALL_RESTART = "restarted from a fresh initial policy on a stall"
+
+
+def _stall(records: list[TrialRecord], settings: LearnSettings) -> str | None:
+    """Why the next search restarts (see ``LearnSettings.stall_trials``), or None when it does not."""
+    k = settings.stall_trials
+    if k == 0:
+        return None
+    learned = [r for r in records if r.kind == "learned"]
+    restarts = [i for i, r in enumerate(learned) if r.search_message.startswith(_STALL_RESTART)]
+    recent = learned[restarts[-1] + 1 if restarts else 0:][-k:]
+    if len(recent) < k or any(r.solved or r.predicted_cost is None for r in recent):
+        return None
+    costs = [r.predicted_cost for r in recent]
+    span = max(costs) - min(costs)
+    if span > settings.stall_tolerance:
+        return None
+    return (f"the predicted costs of trials {recent[0].index}-{recent[-1].index} span {span:.3f} "
+            f"<= {settings.stall_tolerance:g}")
 
 
 def _policy_shape(structure: _rollout.Structure):

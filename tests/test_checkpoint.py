@@ -409,3 +409,24 @@ def test_trial_model_of_a_sparse_model_uses_the_saved_inducing_inputs(tmp_path):
     # a run written before the inducing inputs were saved: the sparse model is trained again
     np.savez(tmp_path / "prediction_08.npz", **{k: saved[k] for k in saved.files if k != "inducing"})
     assert not trial_model(tmp_path, 8).exact
+
+
+def test_a_checkpoint_from_before_a_setting_existed_resumes_with_its_default(reference, tmp_path):
+    import shutil
+
+    from pilco_casadi.learner import read_run
+
+    result, ref_out = reference
+    out = tmp_path / "old"
+    shutil.copytree(ref_out, out)
+    meta = json.loads((out / "checkpoint.json").read_text())
+    for key in ("stall_trials", "stall_tolerance"):  # settings added after such runs were written
+        del meta["settings"][key]
+    (out / "checkpoint.json").write_text(json.dumps(meta))
+    assert read_run(out)[2].stall_trials == 0
+    sc, st = small_run()
+    again = learn(sc, st, out, log=None, plots=False, resume=True)
+    assert again.resumed_from == 4
+    np.testing.assert_array_equal(again.theta, result.theta)
+    with pytest.raises(ValueError, match=r"settings\.stall_trials: saved 0, now 3"):
+        learn(sc, LearnSettings(**{**st.__dict__, "stall_trials": 3}), out, log=None, resume=True)

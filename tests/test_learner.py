@@ -83,3 +83,49 @@ def test_the_command_runs_openblas_single_threaded_unless_told_otherwise(preset,
             "print(os.environ['OPENBLAS_NUM_THREADS'])")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == expected
+
+
+def _record(index, predicted, solved=False, message="STOP: TOTAL NO. OF ITERATIONS REACHED LIMIT"):
+    from pilco_casadi.learner import TrialRecord
+
+    return TrialRecord(index=index, kind="learned", steps=40, experience_s=4.0 * (index + 1), actual_cost=30.0,
+                       predicted_cost=predicted, solved=solved, search_message=message)
+
+
+def test_a_stall_is_a_run_of_learned_trials_whose_predicted_costs_stay_within_the_tolerance():
+    from pilco_casadi.learner import _STALL_RESTART, _stall
+
+    random = _record(0, None)
+    random.kind = "random"
+    st = LearnSettings(stall_trials=3, stall_tolerance=0.5)
+    flat = [random, _record(1, 36.0), _record(2, 36.4), _record(3, 36.2), _record(4, 36.3)]
+    assert "trials 2-4 span 0.200 <= 0.5" in _stall(flat, st)
+    assert _stall(flat[:3], st) is None  # fewer than 3 learned trials
+    assert _stall(flat, LearnSettings(stall_trials=3, stall_tolerance=0.1)) is None
+    assert _stall(flat, LearnSettings()) is None  # off by default, as in the paper
+    flat[3].solved = True
+    assert _stall(flat, st) is None  # a solved trial is no stall
+    # after a restart, the trials before it no longer count
+    after = [random, _record(1, 36.0), _record(2, 36.4), _record(3, 36.2, message=f"{_STALL_RESTART} (...): STOP"),
+             _record(4, 36.3), _record(5, 36.3)]
+    assert _stall(after, st) is None
+    assert "trials 4-6" in _stall([*after, _record(6, 36.1)], st)
+
+
+def test_a_stalled_run_restarts_its_policy_search_from_a_fresh_initial_policy(tmp_path):
+    from pilco_casadi.learner import _STALL_RESTART
+
+    sc = get_scenario("pendulum").replace(centres=10, duration_s=2.0, random_trials=1)
+    search = PolicySearchSettings(max_iter=20, max_time_s=1e4)
+    # any two learned trials count as a stall: the third learned trial (index 3) restarts
+    st = LearnSettings(seed=7, trials=3, search=search, stall_trials=2, stall_tolerance=1e9)
+    result = learn(sc, st, tmp_path / "stall", log=None, plots=False)
+    starts = [t.search_message.startswith(_STALL_RESTART) for t in result.trials[1:]]
+    assert starts == [False, False, True]
+    plain = learn(sc, LearnSettings(seed=7, trials=3, search=search), tmp_path / "plain", log=None, plots=False)
+    # the same run up to the restart, another policy after it
+    np.testing.assert_array_equal(result.trajectories[2].states, plain.trajectories[2].states)
+    assert not np.array_equal(result.theta, plain.theta)
+    for bad in (dict(stall_trials=1), dict(stall_trials=-2), dict(stall_tolerance=-1.0), dict(stall_tolerance=np.nan)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            LearnSettings(**bad)
