@@ -79,7 +79,7 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
 
 
 _LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "optimizer", "max_iter", "max_search_time",
-                      "stop_when_solved", "on_plant_failure")
+                      "stop_when_solved", "on_plant_failure", "stall_trials")
 
 
 def _cmd_learn(args: argparse.Namespace) -> int:
@@ -125,7 +125,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
             )
             settings = LearnSettings(seed=0 if args.seed is None else args.seed, trials=args.trials, search=search,
                                      stop_when_solved=args.stop_when_solved,
-                                     on_plant_failure=args.on_plant_failure or "continue")
+                                     on_plant_failure=args.on_plant_failure or "continue",
+                                     stall_trials=0 if args.stall_trials is None else args.stall_trials)
         out = args.resume or args.out or f"runs/{scenario.name}-seed{settings.seed}"
         result = learn(scenario, settings, out, resume=args.resume is not None)
     except (ValueError, FileNotFoundError) as exc:
@@ -164,6 +165,9 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--stop-when-solved", action="store_true", help="stop after the first solved trial")
     p.add_argument("--on-plant-failure", choices=["continue", "stop"], default=None,
                    help="after a trial in which the FMU failed: go on learning (default) or stop the run")
+    p.add_argument("--stall-trials", type=int, default=None, metavar="K",
+                   help="restart the policy search from a fresh initial policy after K learned trials whose "
+                   "predicted costs span at most 0.5 (default 0: never, as in the paper)")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")
     p.set_defaults(func=_cmd_learn)
 

@@ -205,6 +205,10 @@ def test_learn_command_resume_arguments_are_checked(tmp_path, capsys):
     ckpt.write_checkpoint(tmp_path, make_checkpoint())
     assert main(["learn", "--resume", str(tmp_path), "--seed", "3"]) == 2
     assert "--seed: without SCENARIO" in capsys.readouterr().err
+    assert main(["learn", "--resume", str(tmp_path), "--stall-trials", "5"]) == 2
+    assert "--stall-trials: without SCENARIO" in capsys.readouterr().err
+    assert main(["learn", "pendulum", "--stall-trials", "1", "--out", str(tmp_path / "new")]) == 2
+    assert "stall_trials: expected 0 (never restart) or an integer >= 2, got 1" in capsys.readouterr().err
     assert main(["learn"]) == 2
     assert "SCENARIO: expected" in capsys.readouterr().err
 
