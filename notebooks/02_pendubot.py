@@ -106,6 +106,12 @@ print("b per learned trial:", np.round(schedule, 3) + 0.0)
 
 # %% [markdown]
 # ## 3. Learning
+#
+# Per trial, "lost at" is the time at which the model's prediction loses track of an angle (its predicted
+# standard deviation exceeds pi/2; "-" when it tracks both links to the end or nothing was predicted).
+# Beyond it the predicted cost tends to 0.864 per step, the cost of links spread over the whole circle,
+# below the 1.0 of links hanging down: a run that learns pushes this time later trial by trial, a run that
+# stalls repeats it (see the README's pendubot section).
 
 # %%
 run_dir = OUT / "run"
@@ -118,8 +124,10 @@ summary = json.loads((run_dir / "summary.json").read_text())
 for t in summary["trials"]:
     pred = "      -" if t["predicted_cost"] is None else f"{t['predicted_cost']:7.2f}"
     b = "    -" if t["exploration_b"] is None else f"{t['exploration_b'] + 0.0:5.2f}"  # + 0.0: no "-0.00"
+    lost = t.get("predicted_lost_s")
+    lost = "    -" if lost is None else f"{lost:5.2f}"
     print(f"trial {t['index']:2d} {t['kind']:8s} b {b}  experience {t['experience_s']:5.1f} s  "
-          f"predicted {pred}  actual {t['actual_cost']:6.2f}  solved {t['solved']}")
+          f"predicted {pred}  lost at {lost} s  actual {t['actual_cost']:6.2f}  solved {t['solved']}")
 plotting.plot_learning_curve(summary["trials"], path=OUT / "learning_curve.png", title="pendubot")
 display(Image(filename=str(OUT / "learning_curve.png")))
 
