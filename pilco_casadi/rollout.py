@@ -567,7 +567,8 @@ def lost_track_step(S: np.ndarray, angles, max_std: float = np.pi / 2) -> int | 
     Returns
     -------
     int or None
-        The first such step t, or None when no angle is lost within the horizon (or there are none).
+        The first such step t (a step whose angle variance is not finite counts), or None when no angle is
+        lost within the horizon (or there are none).
     """
     S = np.asarray(S, dtype=float)
     if S.ndim != 3 or S.shape[1] != S.shape[2]:
@@ -576,7 +577,7 @@ def lost_track_step(S: np.ndarray, angles, max_std: float = np.pi / 2) -> int | 
     if not idx:
         return None
     std = np.sqrt(np.maximum(np.diagonal(S, axis1=1, axis2=2)[:, idx], 0.0))
-    over = np.flatnonzero(np.any(std > max_std, axis=1))
+    over = np.flatnonzero(np.any(~(std <= max_std), axis=1))  # a non-finite prediction has lost track too
     return int(over[0]) if over.size else None
 
 

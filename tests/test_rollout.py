@@ -113,6 +113,8 @@ def test_the_prediction_loses_track_at_the_first_step_an_angle_spreads_beyond_a_
     assert lost_track_step(S[:4], [0]) is None  # tracked to the end of the horizon
     assert lost_track_step(S, []) is None  # a scenario without angles
     assert lost_track_step(S, [0, 2], max_std=0.25) == 1  # 0.3 > 0.25
+    S[2, 0, 0] = np.nan
+    assert lost_track_step(S, [0]) == 2  # a prediction that is not finite has lost track
     with pytest.raises(ValueError, match="S: expected a"):
         lost_track_step(S[0], [0])
 
