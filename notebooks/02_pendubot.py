@@ -24,9 +24,12 @@
 # early policies are rewarded for predictions whose cost is uncertain in promising regions.
 #
 # **Settings.** Without `CI` the notebook runs the scenario's settings (100 RBF centres, up to 40 learned
-# trials as in the reference implementation, up to 150 optimiser iterations per search): a long run, not
-# timed here, in which the GP grows to at most 1640 transitions; the paper reports a solution after about
-# 90 s of experience (about 30 trials of 3 s). With `CI` set it runs two learned trials with 10 centres and 10
+# trials as in the reference implementation, up to 150 optimiser iterations per search) with restarts on a
+# stall (`stall_trials=5`: after 5 learned trials whose predicted costs span at most 0.5, the next search
+# starts from a fresh initial policy; not in the paper), the settings that solve 4 of the benchmark's 5
+# seeds (README): a long run, not timed here, in which the GP grows to at most 1640 transitions; with seed 3
+# the benchmark run was solved after 63 s of experience (trial 20), and the paper reports a solution after
+# about 90 s (about 30 trials of 3 s). All 40 trials run here, not only up to the first solved one. With `CI` set it runs two learned trials with 10 centres and 10
 # optimiser iterations: it exercises the workflow, the exploration schedule and the plots, and it cannot
 # swing the pendubot up.
 
@@ -51,7 +54,7 @@ from pilco_casadi.scenarios import get_scenario, immediate_cost
 from pilco_casadi.trajectory import Trajectory
 
 CI = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
-SEED = 0
+SEED = 3  # of the benchmark's seeds 0-4, seeds 1-4 are solved (seed 3 after 63 s), seed 0 is not in 40 trials
 OUT = Path(os.environ.get("PILCO_NOTEBOOK_OUT", "runs")).resolve() / "02_pendubot"
 OUT.mkdir(parents=True, exist_ok=True)
 print(f"CI mode: {CI}; outputs in {OUT}")
@@ -66,7 +69,7 @@ if CI:
 n_learned = 2 if CI else scenario.trials
 settings = LearnSettings(
     seed=SEED, trials=n_learned, search=PolicySearchSettings(max_iter=10 if CI else 150),
-    gp=GPSettings(max_iter=100 if CI else 300),
+    gp=GPSettings(max_iter=100 if CI else 300), stall_trials=5,
 )
 print(f"FMU: {fmu_path('pendubot')}")
 for key in ("state", "action", "angles", "dt", "duration_s", "u_max", "b0", "centres", "random_trials"):
