@@ -515,22 +515,18 @@ def learn(
                                   search_message=restart + res.message)
                     say(f"  policy search: J {res.initial_value:.3f} -> {res.value:.3f} in {res.n_iter} iterations "
                         f"({res.n_eval} evaluations, {res.wall_s:.1f} s): {res.message}")
-                pred = _rollout.horizon_function(structure)(
-                    **fixed, b=0, **dict(zip(
-                        ("centres", "targets", "log_ell"), _policy.unpack_rbf(ca.DM(theta), _policy_shape(structure)))))
+                pred = _prediction(structure, fixed, theta)
                 policy_fn = _rollout.controller_function(structure, theta, scenario.u_max)
                 tr, wall = run_trial(_as_callable(policy_fn))
-                predicted = _finite_or_none(float(np.sum(np.asarray(pred["cost_mean"]).ravel()[1:])))
-                lost = _rollout.lost_track_step(
-                    np.asarray(pred["S"]).reshape(scenario.Dx, T + 1, scenario.Dx).transpose(1, 0, 2), scenario.angles)
-                rec = record(tr, "learned", wall, predicted_cost=predicted, exploration_b=b, gp_wall_s=gp_wall,
-                             predicted_lost_s=None if lost is None else round(lost * scenario.dt, 10), **search)
+                lost = pred["lost_step"]
+                rec = record(tr, "learned", wall, predicted_cost=_finite_or_none(pred["J"]), exploration_b=b,
+                             gp_wall_s=gp_wall, predicted_lost_s=None if lost is None else round(lost * scenario.dt, 10),
+                             **search)
                 if out is not None:
                     _atomic(out / "policy.casadi", lambda path: policy_fn.save(str(path)))
                     _atomic(out / f"prediction_{rec.index:02d}.npz", lambda path: np.savez(
-                        path, M=np.asarray(pred["M"]).T, S=np.asarray(pred["S"]),
-                        cost_mean=np.asarray(pred["cost_mean"]).ravel(), cost_var=np.asarray(pred["cost_var"]).ravel(),
-                        theta=theta, log_hyp=log_hyp, **_inducing_inputs(gp)))
+                        path, M=pred["M"], S=_stacked_blocks(pred["S"]), cost_mean=pred["cost_mean"],
+                        cost_var=pred["cost_var"], theta=theta, log_hyp=log_hyp, **_inducing_inputs(gp)))
                 if settings.stop_when_solved and rec.solved:
                     stop_reason = f"trial {rec.index} solved the task (stop_when_solved)"
             if rec.failed and settings.on_plant_failure == "stop":
@@ -641,16 +637,13 @@ class TrialModel:
         r = self.value(theta=np.asarray(theta, dtype=float), b=self.b if b is None else float(b), **self.fixed)
         return float(r["J"]), np.asarray(r["dJ"]).ravel()
 
-    def predict(self, theta: npt.ArrayLike) -> dict[str, np.ndarray]:
+    def predict(self, theta: npt.ArrayLike) -> dict[str, Any]:
         """The model's prediction of the horizon under the policy ``theta`` (n_theta,), as the learner
-        computes it for ``prediction_KK.npz``: ``M`` (T+1, E), ``S`` (T+1, E, E), ``cost_mean`` and
-        ``cost_var`` (T+1,), and ``J``, the sum of the expected costs of steps 1..T (b = 0)."""
-        policy = _policy.unpack_rbf(ca.DM(np.asarray(theta, dtype=float)), _policy_shape(self.structure))
-        r = _rollout.horizon_function(self.structure)(
-            **self.fixed, b=0, **dict(zip(("centres", "targets", "log_ell"), policy)))
-        cost_mean = np.asarray(r["cost_mean"]).ravel()
-        return dict(M=np.asarray(r["M"]).T, S=np.asarray(r["S"]), cost_mean=cost_mean,
-                    cost_var=np.asarray(r["cost_var"]).ravel(), J=float(np.sum(cost_mean[1:])))
+        computes it for its trials: ``M`` (T+1, E), ``S`` (T+1, E, E), ``cost_mean`` and ``cost_var``
+        (T+1,), ``J``, the sum of the expected costs of steps 1..T (b = 0), and ``lost_step``
+        (:func:`pilco_casadi.rollout.lost_track_step`). ``prediction_KK.npz`` holds the same arrays, with
+        ``S`` as the blocks side by side, (E, (T+1) E)."""
+        return _prediction(self.structure, self.fixed, np.asarray(theta, dtype=float))
 
 
 def trial_model(out_dir: str | Path, trial: int, say: Callable[[str], None] = lambda text: None) -> TrialModel:
@@ -704,6 +697,22 @@ def trial_model(out_dir: str | Path, trial: int, say: Callable[[str], None] = la
     b = _rollout.exploration_weight(K - scenario.random_trials, n_learned, scenario.b0)
     return TrialModel(trial=K, n=int(X.shape[0]), gp=gp, exact=exact, b=b, theta=theta, theta_before=theta_before,
                       structure=structure, fixed=fixed, value=value)
+
+
+def _prediction(structure: _rollout.Structure, fixed: dict[str, ca.DM], theta: np.ndarray) -> dict[str, Any]:
+    """The horizon prediction (b = 0) of the policy ``theta`` on the model in ``fixed`` (see TrialModel.predict)."""
+    policy = _policy.unpack_rbf(ca.DM(theta), _policy_shape(structure))
+    r = _rollout.horizon_function(structure)(**fixed, b=0, **dict(zip(("centres", "targets", "log_ell"), policy)))
+    E, T1 = structure.Dx, structure.T + 1
+    S = np.asarray(r["S"]).reshape(E, T1, E).transpose(1, 0, 2)  # the blocks of steps 0..T side by side
+    cost_mean = np.asarray(r["cost_mean"]).ravel()
+    return dict(M=np.asarray(r["M"]).T, S=S, cost_mean=cost_mean, cost_var=np.asarray(r["cost_var"]).ravel(),
+                J=float(np.sum(cost_mean[1:])), lost_step=_rollout.lost_track_step(S, structure.angles))
+
+
+def _stacked_blocks(S: np.ndarray) -> np.ndarray:
+    """(T+1, E, E) covariances as the prediction files store them: the blocks side by side, (E, (T+1) E)."""
+    return S.transpose(1, 0, 2).reshape(S.shape[1], -1)
 
 
 def _inducing_inputs(gp) -> dict[str, np.ndarray]:

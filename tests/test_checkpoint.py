@@ -381,8 +381,12 @@ def test_trial_model_rebuilds_the_model_and_prediction_of_a_learned_trial(refere
         saved = np.load(out / f"prediction_{K:02d}.npz")
         pred = model.predict(model.theta)
         assert pred["J"] == result.trials[K].predicted_cost
-        for key in ("M", "S", "cost_mean", "cost_var"):
+        for key in ("M", "cost_mean", "cost_var"):
             np.testing.assert_array_equal(pred[key], saved[key], err_msg=key)
+        E = pred["M"].shape[1]  # the file holds the covariance blocks side by side, (E, (T+1) E)
+        np.testing.assert_array_equal(pred["S"], saved["S"].reshape(E, -1, E).transpose(1, 0, 2))
+        lost = pred["lost_step"]
+        assert result.trials[K].predicted_lost_s == (None if lost is None else pytest.approx(lost * result.scenario.dt))
         # the search objective with b = 0 is the same sum through the compiled kernels: their summation
         # order and vector exp differ at 1e-16, and this model's large weights beta (signal-to-noise ratio
         # about 600) amplify that through the 20 steps; measured here: 4e-7 relative at K = 3
