@@ -85,10 +85,10 @@ _LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "optimizer",
 def _cmd_learn(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pilco_casadi.checkpoint import has_checkpoint, read_checkpoint
-    from pilco_casadi.learner import LearnSettings, learn
+    from pilco_casadi.checkpoint import has_checkpoint
+    from pilco_casadi.learner import LearnSettings, learn, read_run
     from pilco_casadi.optimize import PolicySearchSettings
-    from pilco_casadi.scenarios import Scenario, get_scenario
+    from pilco_casadi.scenarios import get_scenario
 
     try:
         if args.resume is not None and args.out is not None and Path(args.out) != Path(args.resume):
@@ -103,12 +103,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
                                  f"from {args.resume}/checkpoint.json; give SCENARIO too, or drop these options")
             if not has_checkpoint(args.resume):
                 raise FileNotFoundError(f"--resume: no checkpoint.json in {args.resume}; give SCENARIO to start a run")
-            ck = read_checkpoint(args.resume)
-            try:
-                scenario = Scenario(**ck.scenario)
-            except TypeError as exc:  # keys of another version of the scenario format
-                raise ValueError(f"{args.resume}/checkpoint.json: the scenario does not fit this version: {exc}") from exc
-            settings = LearnSettings.from_dict(ck.settings)
+            _, scenario, settings = read_run(args.resume)  # validated, with defaults for fields added since
         else:
             scenario = get_scenario(args.scenario)
             changes = {}
