@@ -133,7 +133,7 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
 
 _LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "optimizer", "max_iter", "max_search_time",
                       "stop_when_solved", "on_plant_failure", "stall_trials", "no_compile", "evaluate", "starts",
-                      "constraints", "controller", "mpc_horizon")
+                      "constraints", "controller", "mpc_horizon", "handover")
 
 
 EVALUATE_ROLLOUTS = 20
@@ -145,6 +145,7 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
     """The scenario and settings of a learn command: from the options, or from the checkpoint resumed."""
     from pilco_casadi.learning import LearnSettings, StallSettings, read_run
     from pilco_casadi.learning.checkpoint import has_checkpoint
+    from pilco_casadi.learning.handover import HandoverSettings
     from pilco_casadi.learning.mpc import MPCSettings
     from pilco_casadi.learning.scenarios import get_scenario
     from pilco_casadi.learning.search import PolicySearchSettings
@@ -192,6 +193,7 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
                              evaluation=EvaluationSettings(rollouts=EVALUATE_ROLLOUTS if args.evaluate is None
                                                            else args.evaluate),
                              starts=StartSettings(n=1 if args.starts is None else args.starts),
+                             handover=HandoverSettings(mode=args.handover or "off"),
                              controller=args.controller or "policy",
                              mpc=MPCSettings(**({} if args.mpc_horizon is None else {"horizon": args.mpc_horizon})))
     return scenario, settings
@@ -285,6 +287,10 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--starts", type=int, default=None, metavar="N",
                    help="policy searches per learned trial from different starts, the best predicted one kept, "
                    "run in parallel local processes (default 1, the paper's Algorithm 1)")
+    p.add_argument("--handover", choices=["off", "lqr"], default=None,
+                   help="near the goal, hand over from the searched policy to an LQR gain designed on the trial's "
+                   "learned model (lqr; the trials, their evaluation and policy.casadi run the hybrid) or not "
+                   "(default off, the paper's Algorithm 1)")
     p.add_argument("--stop-when-solved", action="store_true",
                    help="stop after the first learned trial whose policy is robust (success >= 0.9 over the "
                    "--evaluate rollouts); with --evaluate 0 after the first solved trial")

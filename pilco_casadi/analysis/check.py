@@ -5,7 +5,6 @@ poles, rest state and region of attraction (:func:`check_run`)."""
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,7 @@ from pilco_casadi.analysis.linear import (
 )
 from pilco_casadi.analysis.roa import RegionOfAttraction, RoaSettings, closed_loop_fixed_point, region_of_attraction
 from pilco_casadi.errors import InvalidArgumentError
+from pilco_casadi.learning.handover import quadratic_cost_weights
 from pilco_casadi.moments.horizon import controller_dims
 
 __all__ = ["CheckSettings", "CheckReport", "quadratic_cost_weights", "check_run", "read_summary"]
@@ -72,32 +72,6 @@ def read_summary(run_dir: str | Path, keys: Sequence[str] = ("scenario",)) -> di
         if key not in summary:
             raise InvalidArgumentError(f"{path}: missing key {key!r}")
     return summary
-
-
-def quadratic_cost_weights(scenario: Any, x_eq: Any) -> np.ndarray:
-    """State weight Q of the quadratic approximation of the scenario's saturating cost at ``x_eq``.
-
-    Parameters
-    ----------
-    scenario : Scenario
-    x_eq : array_like, shape (Dx,)
-
-    Returns
-    -------
-    numpy.ndarray, shape (Dx, Dx)
-        ``Q = J^T W J`` with ``J = d xa / dx`` the Jacobian of the (sin, cos) augmentation at ``x_eq``:
-        near the target, ``c(x) = (xa - target)^T W (xa - target) / 2 + O(|dx|^3)`` and
-        ``xa - target = J dx + O(|dx|^2)``, so the cost is ``dx^T Q dx / 2`` to second order.
-    """
-    x = as_vector("x_eq", x_eq, scenario.Dx)
-    Dx = scenario.Dx
-    J = np.zeros((Dx + 2 * len(scenario.angles), Dx))
-    J[:Dx, :Dx] = np.eye(Dx)
-    for k, i in enumerate(scenario.angles):
-        J[Dx + 2 * k, i] = math.cos(x[i])
-        J[Dx + 2 * k + 1, i] = -math.sin(x[i])
-    Q = J.T @ scenario.cost_W @ J
-    return 0.5 * (Q + Q.T)
 
 
 @dataclass

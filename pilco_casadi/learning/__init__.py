@@ -37,6 +37,16 @@ from pilco_casadi.learning.evaluation import (  # noqa: F401
     is_robust,
     success_rate,
 )
+from pilco_casadi.learning.handover import (  # noqa: F401
+    HANDOVER_MODES,
+    Handover,
+    HandoverSettings,
+    gp_linearisation,
+    handover_steps,
+    hybrid_policy,
+    lqr_handover,
+    quadratic_cost_weights,
+)
 from pilco_casadi.learning.learner import (  # noqa: F401
     SEARCH_STARTS,
     Learner,
@@ -144,6 +154,14 @@ __all__ = [
     "evaluation_generator",
     "is_robust",
     "EVALUATION_SEED_OFFSET",
+    "HANDOVER_MODES",
+    "HandoverSettings",
+    "Handover",
+    "quadratic_cost_weights",
+    "gp_linearisation",
+    "lqr_handover",
+    "hybrid_policy",
+    "handover_steps",
     "TrialRecord",
     "LearningResult",
     "Learner",

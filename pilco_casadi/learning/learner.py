@@ -45,7 +45,15 @@ from typing import Any, TextIO
 import casadi as ca
 import numpy as np
 
-from pilco_casadi._util.files import Manifest, StagedFile, json_text, npz_bytes, stage_bytes, stage_file
+from pilco_casadi._util.files import (
+    Manifest,
+    StagedFile,
+    json_text,
+    npz_bytes,
+    read_verified,
+    stage_bytes,
+    stage_file,
+)
 from pilco_casadi._util.lock import LOCK_FILE, FolderLock
 from pilco_casadi.errors import (
     InvalidArgumentError,
@@ -58,6 +66,7 @@ from pilco_casadi.gp import SparseGPModel, fit_dynamics_model
 from pilco_casadi.learning import checkpoint as _checkpoint
 from pilco_casadi.learning import constraints as _constraints
 from pilco_casadi.learning import evaluation as _evaluation
+from pilco_casadi.learning import handover as _handover
 from pilco_casadi.learning import multistart as _multistart
 from pilco_casadi.learning import runfolder as _runfolder
 from pilco_casadi.learning.mpc import MPCController
@@ -106,7 +115,10 @@ class TrialRecord:
     ``mpc`` holds :meth:`~pilco_casadi.learning.mpc.MPCController.summary` (solve times, fallbacks).
     ``success_rate`` is the share of solved rollouts among the fresh evaluation rollouts of the trial's policy
     (``LearnSettings.evaluation``; None when not evaluated, for random trials and for GP-MPC trials),
-    ``evaluation_wall_s`` their wall time (s; not in ``trial_wall_s``).
+    ``evaluation_wall_s`` their wall time (s; not in ``trial_wall_s``). With the LQR hand-over
+    (``LearnSettings.handover``), ``handover`` holds :meth:`~pilco_casadi.learning.handover.Handover.summary` and
+    ``steps``, the trial's steps that ran the LQR, or ``used`` False and the ``reason`` there was none; None when
+    the hand-over is off and for random trials.
     """
 
     index: int
@@ -130,6 +142,7 @@ class TrialRecord:
     predicted_outside_p: float | None = None
     steps_outside: int | None = None
     mpc: dict[str, Any] | None = None
+    handover: dict[str, Any] | None = None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrialRecord:
@@ -479,20 +492,42 @@ class Learner:
                                                        pred["S"])
             outside_p = float(np.max(outside[:, 1:]))
         self.policy_fn = _horizon.controller_function(problem.structure, self.theta, self.scenario.u_max)
+        handover = self._handover(gp)
         tr, wall = self._rollout(self._as_callable(self.policy_fn))
+        if isinstance(handover, _handover.Handover):
+            handover_info: dict[str, Any] | None = {**handover.summary(), "steps": _handover.handover_steps(
+                handover, self.scenario, tr.observed)}
+        else:
+            handover_info = None if handover is None else {"used": False, "reason": handover}
         lost = pred["lost_step"]
         lost_s = None if lost is None else round(lost * self.scenario.dt, 10)
         rec = self._record(tr, "learned", wall, predicted_cost=_finite_or_none(pred["J"]),
                            exploration_b=_finite_or_none(b),
                            gp_wall_s=gp_wall, predicted_lost_s=lost_s,
                            search_wall_s=search.wall_s, search_iterations=search.iterations,
-                           search_message=search.message, search_start=search.start, predicted_outside_p=outside_p)
+                           search_message=search.message, search_start=search.start, predicted_outside_p=outside_p,
+                           handover=handover_info)
         self._save_learned_files(rec, pred, gp)
         self._evaluate(rec)
         if self.settings.stop_when_solved:
             self.stop_reason = self._stop_when_solved(rec)
         self._after_trial(rec)
         return rec
+
+    def _handover(self, gp: Any) -> _handover.Handover | str | None:
+        """With ``settings.handover.mode = "lqr"``, make ``policy_fn`` the hybrid of the searched policy and the LQR
+        hand-over on the trial's model; returns the hand-over, why there is none (str), or None when off."""
+        if self.settings.handover.mode == "off":
+            return None
+        assert self.policy_fn is not None
+        handover = _handover.lqr_handover(self.scenario, gp, self.settings.handover)
+        if isinstance(handover, str):
+            self.say(f"  hand-over: none in this trial, {handover}")
+            return handover
+        self.policy_fn = _handover.hybrid_policy(self.policy_fn, handover, self.scenario)
+        self.say(f"  hand-over: LQR gain {np.array2string(handover.K.ravel(), precision=3)} inside "
+                 f"dx'P dx <= {handover.level:.3g}")
+        return handover
 
     def _evaluate(self, rec: TrialRecord) -> None:
         """Judge the trial's executed policy over the fresh rollouts of ``settings.evaluation`` (not experience,
@@ -792,15 +827,25 @@ class Learner:
             text = json_text(self.summary(), str(self.out / "summary.json"), indent=2).encode()
             self._pending["summary.json"] = lambda path: stage_bytes(path, text)
 
+    def _saved_hybrid(self) -> ca.Function | None:
+        """The run's saved ``policy.casadi`` when the run hands over to an LQR gain (a hybrid policy cannot be
+        rebuilt from ``theta`` alone: its gain comes from the last trial's model), verified; else None."""
+        if self.out is None or self.settings.handover.mode == "off" or not (self.out / "policy.casadi").is_file():
+            return None
+        path = self.out / "policy.casadi"
+        return _runfolder.policy_from_bytes(read_verified(path, self._manifest), str(path))
+
     def _finish(self) -> LearningResult:
-        if self.policy_fn is None:
-            self.policy_fn = _horizon.controller_function(horizon_structure(self.scenario, 1), self.theta,
-                                                          self.scenario.u_max)
+        saved = None
+        if self.policy_fn is None:  # a resumed run that ran no learned trial in this call
+            saved = self._saved_hybrid()
+            self.policy_fn = saved if saved is not None else _horizon.controller_function(
+                horizon_structure(self.scenario, 1), self.theta, self.scenario.u_max)
         policy_fn = self.policy_fn
         result = LearningResult(self.scenario, self.records, self.trajectories, self.theta, policy_fn, self.out,
                                 self.wall_s(), self.stop_reason, self.resumed_from)
         if self.out is not None:
-            if self.settings.controller == "policy":  # a GP-MPC run's controller is mpc.casadi
+            if self.settings.controller == "policy" and saved is None:  # a GP-MPC run's controller is mpc.casadi
                 policy = _runfolder.policy_bytes(policy_fn)
                 self._pending["policy.casadi"] = lambda path: stage_bytes(path, policy)
             self._write_summary()

@@ -12,8 +12,8 @@ starts run). Nothing is read from environment variables.
 
 ``to_dict`` / ``from_dict`` give the plain nested layout stored in checkpoints; ``from_dict`` also reads the
 layouts of older checkpoints (``gp`` for the full GP's training, ``stall_trials``/``stall_tolerance`` at the top
-level, no ``compile``, no ``starts``), with the defaults of settings added since, which keep the behaviour from
-before they existed.
+level, no ``compile``, no ``starts``, no ``handover``), with the defaults of settings added since, which keep the
+behaviour from before they existed.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import numpy as np
 
 from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.gp import DynamicsModelSettings
+from pilco_casadi.learning.handover import HandoverSettings
 from pilco_casadi.learning.mpc import CONTROLLERS, MPCSettings
 from pilco_casadi.learning.search import PolicySearchSettings
 from pilco_casadi.moments.compiled import CompileSettings
@@ -189,6 +190,9 @@ class LearnSettings:
     stall : restarts of the policy search on a stall
     starts : several policy searches per learned trial (multi-start); one by default
     evaluation : fresh rollouts of every learned trial's policy (its success rate), none by default
+    handover : the hand-over of the executed policy to an LQR gain near the goal (:mod:`pilco_casadi.learning.
+        handover`), off by default; with ``mode = "lqr"`` every learned trial, its evaluation and the saved
+        ``policy.casadi`` run the hybrid policy
     plant : wall-time limits and isolation of the plant (not stored in checkpoints)
     client : where the searches of several starts run: None (local processes, or the cluster of the Dask worker
         the run itself runs on), a ``distributed.Client``, or the address of a Dask scheduler
@@ -212,6 +216,7 @@ class LearnSettings:
     stall: StallSettings = field(default_factory=StallSettings)
     starts: StartSettings = field(default_factory=StartSettings)
     evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
+    handover: HandoverSettings = field(default_factory=HandoverSettings)
     plant: PlantSettings = field(default_factory=PlantSettings)
     controller: str = "policy"
     mpc: MPCSettings = field(default_factory=MPCSettings)
@@ -238,13 +243,17 @@ class LearnSettings:
         self.trials = None if self.trials is None else int(self.trials)
         for name, cls in (("search", PolicySearchSettings), ("model", DynamicsModelSettings),
                           ("compile", CompileSettings), ("stall", StallSettings), ("starts", StartSettings),
-                          ("evaluation", EvaluationSettings), ("plant", PlantSettings), ("mpc", MPCSettings)):
+                          ("evaluation", EvaluationSettings), ("handover", HandoverSettings),
+                          ("plant", PlantSettings), ("mpc", MPCSettings)):
             value = getattr(self, name)
             if not isinstance(value, cls):
                 raise InvalidArgumentError(f"{name}: expected a {cls.__name__}, got {type(value).__name__}")
             value.__post_init__()
         if self.controller not in CONTROLLERS:
             raise InvalidArgumentError(f"controller: expected one of {CONTROLLERS}, got {self.controller!r}")
+        if self.controller == "mpc" and self.handover.mode != "off":
+            raise InvalidArgumentError("handover.mode: a GP-MPC run (controller = 'mpc') has no searched policy to "
+                                       f"hand over from; expected 'off', got {self.handover.mode!r}")
         if not isinstance(self.stop_when_solved, (bool, np.bool_)):
             raise InvalidArgumentError(f"stop_when_solved: expected True or False, got {self.stop_when_solved!r}")
         if not isinstance(self.on_plant_failure, str) or self.on_plant_failure not in PLANT_FAILURE_MODES:
