@@ -46,7 +46,9 @@ from matplotlib.figure import Figure
 
 from pilco_casadi import (
     DynamicsModelSettings,
+    EvaluationSettings,
     GPSettings,
+    HandoverSettings,
     LearnSettings,
     PolicySearchSettings,
     StallSettings,
@@ -78,6 +80,8 @@ n_learned = 2 if CI else scenario.trials
 settings = LearnSettings(
     seed=SEED, trials=n_learned, search=PolicySearchSettings(max_iter=10 if CI else 150),
     model=DynamicsModelSettings(full=GPSettings(max_iter=100 if CI else 300)), stall=StallSettings(trials=5),
+    evaluation=EvaluationSettings(rollouts=2 if CI else 20), handover=HandoverSettings(mode="lqr"),
+    stop_when_solved=not CI,
 )
 print(f"FMU: {fmu_path('pendubot')}")
 for key in ("state", "action", "angles", "dt", "duration_s", "u_max", "b0", "centres", "random_trials"):
@@ -178,7 +182,25 @@ gif = plotting.animate(model, traj, None, OUT / "last_trial.gif")
 display(Image(filename=str(gif)))
 
 # %% [markdown]
-# ## 6. Success rate over fresh rollouts (20 without CI, 2 with CI)
+# ## 6. Success against experience
+#
+# The learner judged every learned trial's policy over fresh rollouts from p(x0) (20 without CI, 2 with CI;
+# they are not experience and train nothing). Filled markers are policies that ran with the LQR hand-over,
+# hollow ones the searched policy alone (the trial's model did not know the goal yet); the run stops at the
+# first robust policy (success >= 0.9). Each trial's record says why it had no hand-over, or its gain.
+
+# %%
+for t in summary["trials"]:
+    if t["kind"] == "learned":
+        ho = t["handover"] or {}
+        what = (f"LQR on {ho['steps']} steps, gain {np.round(ho['gain'], 2).tolist()}" if ho.get("used")
+                else f"no hand-over: {ho.get('reason')}")
+        print(f"trial {t['index']:2d}: success {t['success_rate']:.2f}; {what}")
+plotting.plot_success_rate(summary["trials"], path=OUT / "success_rate.png", title="pendubot")
+display(Image(filename=str(OUT / "success_rate.png")))
+
+# %% [markdown]
+# The final policy once more, over fresh rollouts of another Generator than the learner's evaluation:
 
 # %%
 evaluation = success_rate(scenario, result.policy, np.random.default_rng(SEED + 1), 2 if CI else 20)

@@ -40,6 +40,7 @@ EXPECTED = {
     "02_pendubot.py": [
         "02_pendubot/cost_landscape.png",
         "02_pendubot/learning_curve.png",
+        "02_pendubot/success_rate.png",
         "02_pendubot/trajectory.png",
         "02_pendubot/snapshots.png",
         "02_pendubot/last_trial.gif",

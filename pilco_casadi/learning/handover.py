@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
-import control as ct
 import numpy as np
 
 from pilco_casadi._util.validation import as_positive_float, as_vector
@@ -200,6 +199,8 @@ def lqr_handover(scenario: Scenario, gp: Any, settings: HandoverSettings) -> Han
     Handover, or a one-line reason (str) why none was built: the model does not know the goal, or its
     linearisation cannot be stabilised.
     """
+    import control as ct  # here: python-control imports matplotlib.pyplot, which the learning loop does not need
+
     x_eq = np.asarray(scenario.cost_target[: scenario.Dx], dtype=float)
     u_eq = np.zeros(scenario.U)
     ratio = _goal_uncertainty(scenario, gp, x_eq, u_eq)

@@ -31,6 +31,7 @@ from pilco_casadi.plotting.progress import (  # noqa: F401
     calibration_coverage,
     plot_cost_calibration,
     plot_learning_curve,
+    plot_success_rate,
 )
 from pilco_casadi.plotting.run import (  # noqa: F401
     plot_run,
@@ -53,6 +54,7 @@ __all__ = [
     "animate",
     "TrialSummary",
     "plot_learning_curve",
+    "plot_success_rate",
     "calibration_coverage",
     "plot_cost_calibration",
     "plot_poles",

@@ -13,6 +13,7 @@ from matplotlib.figure import Figure
 from pilco_casadi._util.validation import as_array, as_finite_float, as_positive_float, as_vector
 from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.learning.scenarios import SOLVED_COST, SOLVED_WINDOW_S
+from pilco_casadi.learning.settings import ROBUST_RATE
 from pilco_casadi.plotting._common import attr, check_path, finish, new_figure, times_vector
 
 __all__ = ["TrialSummary", "plot_learning_curve", "calibration_coverage", "plot_cost_calibration"]
@@ -213,6 +214,70 @@ def plot_learning_curve(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     ax.set_title(title or f"learning curve: {len(rows)} trials, {exp[-1]:.1f} s of experience", fontsize="medium")
+    return finish(fig, out)
+
+
+def plot_success_rate(
+    trials: Sequence[Any],
+    path: str | Path | None = None,
+    *,
+    title: str | None = None,
+    robust_rate: float = ROBUST_RATE,
+) -> Figure:
+    """Success of every judged policy over its fresh rollouts against the experience that had gone into it.
+
+    Parameters
+    ----------
+    trials : sequence of the learner's trial records or their mappings (``summary.json``'s ``trials``), in order;
+        each gives ``experience_s`` and ``success_rate`` (None for trials not judged: random trials, runs
+        without ``LearnSettings.evaluation``), and optionally ``handover`` (the record of the LQR hand-over)
+    path : str or Path, optional
+        Where to save (.png, .pdf or .svg).
+    title : str, optional
+    robust_rate : the share of solved rollouts that makes a policy robust (:data:`~pilco_casadi.learning.
+        settings.ROBUST_RATE`), drawn as a dashed line
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes: x = total experience at the end of the trial that ran the policy (s), y = its success rate;
+        policies that ran with the LQR hand-over filled, the others hollow, and a dotted vertical line at the
+        first robust one.
+
+    Raises
+    ------
+    InvalidArgumentError
+        When no trial has a success rate.
+    """
+    if isinstance(trials, (str, bytes)) or not isinstance(trials, Sequence):
+        raise InvalidArgumentError(f"trials: expected a sequence of trials, got {type(trials).__name__}")
+    out = check_path(path)
+    robust = as_positive_float("robust_rate", robust_rate)
+    judged = [t for t in trials if attr(t, "success_rate") is not None]
+    if not judged:
+        raise InvalidArgumentError("trials: no trial has a success_rate; judge the policies with "
+                                   "LearnSettings.evaluation (pilco-casadi learn --evaluate K)")
+    exp = np.array([as_finite_float("experience_s", attr(t, "experience_s")) for t in judged])
+    rate = np.array([as_finite_float("success_rate", attr(t, "success_rate")) for t in judged])
+    hybrid = np.array([bool((attr(t, "handover") or {}).get("used")) for t in judged])
+    fig = new_figure((7.0, 4.2))
+    ax = fig.add_subplot()
+    ax.plot(exp, rate, "-", color="C0", lw=1.2, label="success over fresh rollouts")
+    if np.any(hybrid):
+        ax.plot(exp[hybrid], rate[hybrid], "o", color="C0", ms=6, label="with the LQR hand-over")
+    if np.any(~hybrid):
+        ax.plot(exp[~hybrid], rate[~hybrid], "o", mfc="white", mec="C0", ms=6, label="searched policy alone")
+    ax.axhline(robust, ls="--", color="C3", lw=1.0, label=f"robust (>= {robust:g})")
+    is_robust = rate >= robust
+    if np.any(is_robust):
+        first = float(exp[np.argmax(is_robust)])
+        ax.axvline(first, ls=":", color="C2", lw=1.2, label=f"first robust after {first:.1f} s")
+    ax.set_xlabel("total experience at the end of the trial (s)")
+    ax.set_ylabel("share of solved fresh rollouts")
+    ax.set_ylim(-0.03, 1.03)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title or f"success against experience: {len(judged)} judged policies", fontsize="medium")
     return finish(fig, out)
 
 

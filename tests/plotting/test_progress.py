@@ -173,3 +173,32 @@ def test_plot_cost_calibration_rejects_mismatched_and_negative_inputs() -> None:
         P.plot_cost_calibration(m, np.full(10, -0.1), m)
     with pytest.raises(ValueError, match=r"times: expected shape \(10,\)"):
         P.plot_cost_calibration(m, np.full(10, 0.1), m, times=np.arange(11.0))
+
+
+def test_plot_success_rate_places_judged_policies_at_their_experience_and_marks_the_first_robust(
+        tmp_path: Path) -> None:
+    trials = [
+        {"kind": "random", "experience_s": 3.0, "success_rate": None},
+        {"kind": "learned", "experience_s": 6.0, "success_rate": 0.0, "handover": {"used": False, "reason": "x"}},
+        {"kind": "learned", "experience_s": 9.0, "success_rate": 0.45, "handover": {"used": True}},
+        {"kind": "learned", "experience_s": 12.0, "success_rate": 0.95, "handover": {"used": True}},
+        {"kind": "learned", "experience_s": 15.0, "success_rate": 1.0},
+    ]
+    out = tmp_path / "success.png"
+    fig = P.plot_success_rate(trials, out)
+    assert_png(out)
+    (ax,) = fig.get_axes()
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    np.testing.assert_array_equal(lines["success over fresh rollouts"].get_xdata(), [6.0, 9.0, 12.0, 15.0])
+    np.testing.assert_array_equal(lines["success over fresh rollouts"].get_ydata(), [0.0, 0.45, 0.95, 1.0])
+    np.testing.assert_array_equal(lines["with the LQR hand-over"].get_xdata(), [9.0, 12.0])
+    np.testing.assert_array_equal(lines["searched policy alone"].get_xdata(), [6.0, 15.0])
+    np.testing.assert_array_equal(lines["first robust after 12.0 s"].get_xdata(), [12.0, 12.0])
+    np.testing.assert_array_equal(lines["robust (>= 0.9)"].get_ydata(), [0.9, 0.9])
+
+
+def test_plot_success_rate_says_when_no_policy_was_judged() -> None:
+    from pilco_casadi.errors import InvalidArgumentError
+
+    with pytest.raises(InvalidArgumentError, match="--evaluate"):
+        P.plot_success_rate([{"experience_s": 3.0, "success_rate": None}])
