@@ -226,3 +226,28 @@ def test_every_public_function_documents_parameters_and_returns():
         assert doc.strip(), name
         if callable(obj) and not isinstance(obj, type):
             assert "Parameters\n    ----------" in doc and "Returns\n    -------" in doc, name
+
+
+def test_a_hybrid_policy_exports_with_its_switch_and_cosimulates_as_the_function(policy, scenario, tmp_path):
+    # The searched policy with the LQR hand-over designed on the plant's own linearisation: the C code in the FMU
+    # holds the switch (the region test, the wrapped angle, the clipped gain) and equals the Function to 1e-12 on
+    # both sides of the switch; in co-simulation the hand-over takes the pendulum near the top.
+    from pilco_casadi.analysis import linearise_plant
+    from pilco_casadi.learning import handover as ho
+
+    up = np.array([np.pi, 0.0])
+    _, sys_d = linearise_plant(scenario, up, [0.0], scenario.dt)
+    h = ho.design_handover(scenario, sys_d.A, sys_d.B)
+    hybrid = ho.hybrid_policy(policy, h, scenario)
+    rng = np.random.default_rng(5)
+    inside = up + rng.normal(0.0, 0.02, (50, 2))
+    inside = inside[np.einsum("ti,ij,tj->t", inside - up, h.P, inside - up) <= h.level]
+    assert len(inside) > 20
+    probe = np.vstack([inside, inside + [2 * np.pi, 0.0], rng.uniform([-7, -12], [10, 12], (50, 2))])
+    fmu_file = ex.export_fmu(hybrid, tmp_path / "hybrid.fmu", scenario.state, scenario.action)
+    with ex.PolicyFMU(fmu_file, ["theta", "dtheta"], ["u"]) as fmu:
+        np.testing.assert_allclose(_values(fmu, probe), _values(hybrid, probe), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(_values(hybrid, inside)[:, 0], -(inside - up) @ h.K[0], rtol=1e-12, atol=1e-14)
+    tr = ex.cosimulate(fmu_path("pendulum"), fmu_file, scenario, scenario.steps, scenario.mu0)
+    assert tr.failed is None and is_solved(scenario, tr.times, tr.costs)
+    assert ho.handover_steps(h, scenario, tr.states) >= 10  # the last second and more ran the LQR

@@ -36,7 +36,7 @@ from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.learning.scenarios import Scenario
 
 __all__ = ["HANDOVER_MODES", "HandoverSettings", "Handover", "quadratic_cost_weights", "gp_linearisation",
-           "lqr_handover", "hybrid_policy", "handover_steps"]
+           "lqr_handover", "design_handover", "hybrid_policy", "handover_steps"]
 
 HANDOVER_MODES = ("off", "lqr")
 """``"off"``: the searched policy alone (the paper's Algorithm 1); ``"lqr"``: the hybrid policy of this module."""
@@ -197,10 +197,8 @@ def lqr_handover(scenario: Scenario, gp: Any, settings: HandoverSettings) -> Han
     Returns
     -------
     Handover, or a one-line reason (str) why none was built: the model does not know the goal, or its
-    linearisation cannot be stabilised.
+    linearisation cannot be stabilised (:func:`design_handover`).
     """
-    import control as ct  # here: python-control imports matplotlib.pyplot, which the learning loop does not need
-
     x_eq = np.asarray(scenario.cost_target[: scenario.Dx], dtype=float)
     u_eq = np.zeros(scenario.U)
     ratio = _goal_uncertainty(scenario, gp, x_eq, u_eq)
@@ -208,17 +206,46 @@ def lqr_handover(scenario: Scenario, gp: Any, settings: HandoverSettings) -> Han
         return (f"the model does not know the goal yet (latent std {float(np.max(ratio)):.2f} of its prior, more "
                 f"than {settings.max_goal_uncertainty:g})")
     A, B = gp_linearisation(scenario, gp, x_eq, u_eq)
+    return design_handover(scenario, A, B, settings, goal_uncertainty=ratio)
+
+
+def design_handover(scenario: Scenario, A: Any, B: Any, settings: HandoverSettings | None = None, *,
+                    goal_uncertainty: Any = None) -> Handover | str:
+    """The LQR hand-over at the scenario's goal for the discrete linear model ``dx+ = A dx + B du``.
+
+    :func:`lqr_handover` calls it with the learned model's linearisation; a plant's own linearisation
+    (:func:`pilco_casadi.analysis.linearise_plant` or ``linearise_fmu``, ``sys_d.A`` and ``sys_d.B``) serves too.
+
+    Parameters
+    ----------
+    scenario : Scenario (goal, cost weights, u_max)
+    A : (Dx, Dx); B : (Dx, U)
+    settings : HandoverSettings (region, LQR weights); default ``HandoverSettings(mode="lqr")``
+    goal_uncertainty : (Dx,) recorded in the Handover (zeros when not given)
+
+    Returns
+    -------
+    Handover, or a one-line reason (str) when ``(A, B)`` cannot be stabilised.
+    """
+    import control as ct  # here: python-control imports matplotlib.pyplot, which the learning loop does not need
+
+    settings = settings or HandoverSettings(mode="lqr")
+    A = np.asarray(A, dtype=float).reshape(scenario.Dx, scenario.Dx)
+    B = np.asarray(B, dtype=float).reshape(scenario.Dx, scenario.U)
+    x_eq = np.asarray(scenario.cost_target[: scenario.Dx], dtype=float)
     Q = quadratic_cost_weights(scenario, x_eq) + settings.lqr_Q_floor * np.eye(scenario.Dx)
     R = settings.lqr_R * np.diag(1.0 / np.asarray(scenario.u_max, dtype=float) ** 2)
     try:
         K, P, _ = ct.dlqr(A, B, Q, R)
     except (ValueError, np.linalg.LinAlgError, ArithmeticError) as exc:  # not stabilisable, or no solution
-        return f"the model's linearisation at the goal has no LQR solution ({str(exc).splitlines()[0]})"
+        return f"the linearisation at the goal has no LQR solution ({str(exc).splitlines()[0]})"
     K, P = np.asarray(K, dtype=float), np.asarray(P, dtype=float)
     P = 0.5 * (P + P.T)
     spread = np.einsum("ij,ij->i", K, np.linalg.solve(P, K.T).T)  # K_i P^-1 K_i^T per action
     c_sat = float(np.min(np.asarray(scenario.u_max, dtype=float) ** 2 / spread))
-    return Handover(x_eq=x_eq, u_eq=u_eq, K=K, P=P, level=settings.region * c_sat, A=A, B=B,
+    ratio = np.zeros(scenario.Dx) if goal_uncertainty is None else as_vector("goal_uncertainty", goal_uncertainty,
+                                                                              scenario.Dx)
+    return Handover(x_eq=x_eq, u_eq=np.zeros(scenario.U), K=K, P=P, level=settings.region * c_sat, A=A, B=B,
                     goal_uncertainty=ratio)
 
 
