@@ -26,13 +26,13 @@
 # **Settings.** Without `CI` the notebook runs the scenario's settings (100 RBF centres, up to 40 learned
 # trials as in the reference implementation, up to 150 optimiser iterations per search) with restarts on a
 # stall (`stall=StallSettings(trials=5)`: after 5 learned trials whose predicted costs span at most 0.5, the
-# next search starts from a fresh initial policy; not in the paper), the settings that solve 4 of the
-# benchmark's 5 seeds (README): a long run, not timed here, in which the GP grows to at most 1640
-# transitions; with seed 3 the benchmark run was solved after 63 s of experience (trial 20), and the paper
-# reports a solution after about 90 s (about 30 trials of 3 s). All 40 trials run here, not only up to the
-# first solved one. With `CI` set it runs two learned trials with 10 centres and 10
-# optimiser iterations: it exercises the workflow, the exploration schedule and the plots, and it cannot
-# swing the pendubot up.
+# next search starts from a fresh initial policy; not in the paper), judges every learned policy over 20
+# fresh rollouts (`evaluation`), hands over to an LQR gain near the top once the model knows the upright
+# state (`handover`, section 6), and stops at the first robust policy (success >= 0.9). A long run, not
+# timed here; the README's learning figures say what such runs gave on the benchmark's seeds (the paper
+# reports a solution after about 90 s of experience, about 30 trials of 3 s). With `CI` set it runs two
+# learned trials with 10 centres, 10 optimiser iterations and 2 evaluation rollouts: it exercises the
+# workflow, the exploration schedule and the plots, and it cannot swing the pendubot up.
 
 # %%
 import json
@@ -64,7 +64,7 @@ from pilco_casadi import (
 from pilco_casadi.models import get_model
 
 CI = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
-SEED = 3  # of the benchmark's seeds 0-4, seeds 1-4 are solved (seed 3 after 63 s), seed 0 is not in 40 trials
+SEED = 3  # of the benchmark's seeds 0-4 with stall restarts, seeds 1-4 were solved (seed 3 after 63 s)
 OUT = Path(os.environ.get("PILCO_NOTEBOOK_OUT", "runs")).resolve() / "02_pendubot"
 OUT.mkdir(parents=True, exist_ok=True)
 print(f"CI mode: {CI}; outputs in {OUT}")

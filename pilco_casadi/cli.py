@@ -10,11 +10,14 @@ Subcommands
 ``build-fmus [--force] [NAME ...]``
     Build the plant FMUs (all registered models when no name is given) into
     :func:`pilco_casadi.plants.build.fmu_dir` and print what was built, with times.
-``learn SCENARIO [--seed S] [--trials N] [--out DIR] [--overwrite] [--evaluate K] [--starts N] [--controller mpc] ...``
+``learn SCENARIO [--seed S] [--trials N] [--out DIR] [--overwrite] [--evaluate K] [--handover lqr|off] ...``
     Run Algorithm 1 on a built-in scenario (cartpole, cartpole-hardware, cartpole-track, pendubot, double-pendulum,
     pendulum) or a scenario TOML file, printing progress per trial and writing policy, trajectories, summary,
     checkpoints and plots to DIR. Every learned trial's policy is judged over K fresh rollouts (default 20; ``--evaluate
-    0`` for none), and ``--stop-when-solved`` stops at the first robust policy (success >= 0.9).
+    0`` for none), and ``--stop-when-solved`` stops at the first robust policy (success >= 0.9). By default the
+    trials hand over to an LQR gain near the goal (``--handover off`` for none) and the policy search restarts
+    from a fresh policy after 3 stuck trials (``--stall-trials 0`` for never): :data:`HANDOVER`,
+    :data:`STALL_TRIALS`.
     ``learn --resume DIR`` continues a stopped run from its last complete trial. A DIR holding another run
     is refused unless ``--overwrite`` is given (the old run is moved aside); Ctrl-C stops with one line
     naming the last saved trial and exit status 130.
@@ -140,6 +143,17 @@ EVALUATE_ROLLOUTS = 20
 """Fresh rollouts judging each learned trial's policy in ``pilco-casadi learn`` (``--evaluate``): the number in
 the definition of a robust policy."""
 
+HANDOVER = "lqr"
+"""The hand-over of ``pilco-casadi learn`` and ``sweep`` (``--handover``; ``--set handover.mode=off`` in a sweep):
+the LQR gain near the goal, which made the cart-pole and ``cartpole-hardware`` robust sooner on unseen seeds
+(README, ``benchmarks/levers.py``); ``"off"`` is the paper's Algorithm 1."""
+
+STALL_TRIALS = 3
+"""Restarts of the policy search on a stall in ``pilco-casadi learn`` and ``sweep`` (``--stall-trials``;
+``--set stall.trials=0`` in a sweep): after 3 unsolved learned trials whose predicted costs span at most 0.5, a
+fresh initial policy. It fires only in runs that are stuck; on unseen cart-pole seeds it rescued 3 of the 5 runs
+that never solved without it (README). 0 is the paper's Algorithm 1."""
+
 
 def _learn_settings(args: argparse.Namespace) -> tuple:
     """The scenario and settings of a learn command: from the options, or from the checkpoint resumed."""
@@ -188,12 +202,13 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
     settings = LearnSettings(seed=0 if args.seed is None else args.seed, trials=args.trials, search=search,
                              stop_when_solved=args.stop_when_solved,
                              on_plant_failure=args.on_plant_failure or "continue",
-                             stall=StallSettings(trials=0 if args.stall_trials is None else args.stall_trials),
+                             stall=StallSettings(trials=STALL_TRIALS if args.stall_trials is None
+                                                 else args.stall_trials),
                              compile=CompileSettings(enabled=not args.no_compile),
                              evaluation=EvaluationSettings(rollouts=EVALUATE_ROLLOUTS if args.evaluate is None
                                                            else args.evaluate),
                              starts=StartSettings(n=1 if args.starts is None else args.starts),
-                             handover=HandoverSettings(mode=args.handover or "off"),
+                             handover=HandoverSettings(mode=args.handover or HANDOVER),
                              controller=args.controller or "policy",
                              mpc=MPCSettings(**({} if args.mpc_horizon is None else {"horizon": args.mpc_horizon})))
     return scenario, settings
@@ -289,8 +304,8 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    "run in parallel local processes (default 1, the paper's Algorithm 1)")
     p.add_argument("--handover", choices=["off", "lqr"], default=None,
                    help="near the goal, hand over from the searched policy to an LQR gain designed on the trial's "
-                   "learned model (lqr; the trials, their evaluation and policy.casadi run the hybrid) or not "
-                   "(default off, the paper's Algorithm 1)")
+                   f"learned model (lqr; the trials, their evaluation and policy.casadi run the hybrid) or not (off, "
+                   f"the paper's Algorithm 1); default {HANDOVER}")
     p.add_argument("--stop-when-solved", action="store_true",
                    help="stop after the first learned trial whose policy is robust (success >= 0.9 over the "
                    "--evaluate rollouts); with --evaluate 0 after the first solved trial")
@@ -298,7 +313,8 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    help="after a trial in which the FMU failed: go on learning (default) or stop the run")
     p.add_argument("--stall-trials", type=int, default=None, metavar="K",
                    help="restart the policy search from a fresh initial policy after K learned trials whose "
-                   "predicted costs span at most 0.5 (default 0: never, as in the paper)")
+                   f"predicted costs span at most 0.5 without a solved one (default {STALL_TRIALS}; 0: never, as in "
+                   "the paper)")
     p.add_argument("--no-compile", action="store_true",
                    help="evaluate the horizon on CasADi's virtual machine only, without native kernels (slower)")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")
@@ -396,13 +412,16 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from pilco_casadi.learning.settings import EvaluationSettings, LearnSettings
+    from pilco_casadi.learning.handover import HandoverSettings
+    from pilco_casadi.learning.settings import EvaluationSettings, LearnSettings, StallSettings
     from pilco_casadi.sweep import SweepSpec, parse_seeds, parse_settings, run_sweep
 
     try:
         options = list(args.set or []) + (["stop_when_solved=true"] if args.stop_when_solved else [])
-        # as `pilco-casadi learn`: every learned trial's policy judged over the fresh rollouts during the run
-        base = LearnSettings(evaluation=EvaluationSettings(rollouts=args.rollouts))
+        # as `pilco-casadi learn`: every learned trial's policy judged over the fresh rollouts during the run, the
+        # hand-over and the restarts on a stall of its defaults (--set changes them)
+        base = LearnSettings(evaluation=EvaluationSettings(rollouts=args.rollouts),
+                             handover=HandoverSettings(mode=HANDOVER), stall=StallSettings(trials=STALL_TRIALS))
         spec = SweepSpec(list(args.scenarios), parse_seeds(args.seeds), parse_settings(options), args.out,
                          base=base, rollouts=args.rollouts)
         result = run_sweep(spec, scheduler=args.scheduler, workers=args.workers, timeout_s=args.connect_timeout)
