@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = [judge_run(run, args.rollouts, settings) for run in args.runs]
     robust_plain = sum(r["experience_to_robust_plain_s"] is not None for r in runs)
     robust_hybrid = sum(r["experience_to_robust_hybrid_s"] is not None for r in runs)
-    entry = {"command": " ".join(["python3", "benchmarks/handover.py", *map(str, args.runs), "--key", args.key]),
+    entry = {"command": " ".join(["python3", "benchmarks/handover.py", *map(str, args.runs), "--key", args.key,
+                                  "--rollouts", str(args.rollouts), "--region", str(args.region)]),
              "machine": platform.node(), "rollouts": args.rollouts, "settings": vars(settings), "runs": runs,
              "robust_plain": f"{robust_plain}/{len(runs)}", "robust_hybrid": f"{robust_hybrid}/{len(runs)}"}
     merge_entry(RESULTS / "handover.json", args.key, entry)

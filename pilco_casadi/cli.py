@@ -151,8 +151,9 @@ the LQR gain near the goal, which made the cart-pole and ``cartpole-hardware`` r
 STALL_TRIALS = 3
 """Restarts of the policy search on a stall in ``pilco-casadi learn`` and ``sweep`` (``--stall-trials``;
 ``--set stall.trials=0`` in a sweep): after 3 unsolved learned trials whose predicted costs span at most 0.5, a
-fresh initial policy. It fires only in runs that are stuck; on unseen cart-pole seeds it rescued 3 of the 5 runs
-that never solved without it (README). 0 is the paper's Algorithm 1."""
+fresh initial policy. It fires only in runs that are stuck: on the unseen seeds 10-19 of the cart-pole and
+``cartpole-hardware``, with the hand-over, it fired in the 5 runs that never solved without it and brought 4 of them
+to a robust policy (README). 0 is the paper's Algorithm 1."""
 
 
 def _learn_settings(args: argparse.Namespace) -> tuple:
@@ -208,7 +209,9 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
                              evaluation=EvaluationSettings(rollouts=EVALUATE_ROLLOUTS if args.evaluate is None
                                                            else args.evaluate),
                              starts=StartSettings(n=1 if args.starts is None else args.starts),
-                             handover=HandoverSettings(mode=args.handover or HANDOVER),
+                             # a GP-MPC run has no searched policy to hand over from: its default is off
+                             handover=HandoverSettings(mode=args.handover or (
+                                 "off" if args.controller == "mpc" else HANDOVER)),
                              controller=args.controller or "policy",
                              mpc=MPCSettings(**({} if args.mpc_horizon is None else {"horizon": args.mpc_horizon})))
     return scenario, settings

@@ -192,7 +192,9 @@ def _goal_uncertainty(scenario: Scenario, gp: Any, x_eq: np.ndarray, u_eq: np.nd
 def lqr_handover(scenario: Scenario, gp: Any, settings: HandoverSettings) -> Handover | str:
     """The LQR hand-over at the scenario's goal on the learned model, or why there is none.
 
-    The goal is the cost's target state with ``u_eq = 0`` (the upright equilibrium of the built-in scenarios).
+    The goal is the cost's target state with ``u_eq = 0`` (the upright equilibrium of the built-in scenarios); the
+    target's angle entries must agree with its sin/cos entries. The LQR is designed for ``u_eq = 0``: a goal held by a
+    non-zero action is not supported.
 
     Returns
     -------
@@ -201,12 +203,25 @@ def lqr_handover(scenario: Scenario, gp: Any, settings: HandoverSettings) -> Han
     """
     x_eq = np.asarray(scenario.cost_target[: scenario.Dx], dtype=float)
     u_eq = np.zeros(scenario.U)
+    disagree = _target_angles_disagree(scenario)
+    if disagree:
+        return disagree
     ratio = _goal_uncertainty(scenario, gp, x_eq, u_eq)
     if not np.all(ratio <= settings.max_goal_uncertainty):
         return (f"the model does not know the goal yet (latent std {float(np.max(ratio)):.2f} of its prior, more "
                 f"than {settings.max_goal_uncertainty:g})")
     A, B = gp_linearisation(scenario, gp, x_eq, u_eq)
     return design_handover(scenario, A, B, settings, goal_uncertainty=ratio)
+
+
+def _target_angles_disagree(scenario: Scenario) -> str | None:
+    """Why the cost target's angle entries do not name the goal state (its sin/cos entries say another angle)."""
+    t, Dx = scenario.cost_target, scenario.Dx
+    for k, i in enumerate(scenario.angles):
+        if abs(math.sin(t[i]) - t[Dx + 2 * k]) + abs(math.cos(t[i]) - t[Dx + 2 * k + 1]) > 1e-9:
+            return (f"the cost target's angle {scenario.state[i]} = {t[i]:g} disagrees with its sin/cos entries "
+                    f"({t[Dx + 2 * k]:g}, {t[Dx + 2 * k + 1]:g}): no goal state to hand over at")
+    return None
 
 
 def design_handover(scenario: Scenario, A: Any, B: Any, settings: HandoverSettings | None = None, *,
@@ -225,7 +240,7 @@ def design_handover(scenario: Scenario, A: Any, B: Any, settings: HandoverSettin
 
     Returns
     -------
-    Handover, or a one-line reason (str) when ``(A, B)`` cannot be stabilised.
+    Handover, or a one-line reason (str) when ``(A, B)`` cannot be stabilised or the action has no effect on it.
     """
     import control as ct  # here: python-control imports matplotlib.pyplot, which the learning loop does not need
 
@@ -242,7 +257,10 @@ def design_handover(scenario: Scenario, A: Any, B: Any, settings: HandoverSettin
     K, P = np.asarray(K, dtype=float), np.asarray(P, dtype=float)
     P = 0.5 * (P + P.T)
     spread = np.einsum("ij,ij->i", K, np.linalg.solve(P, K.T).T)  # K_i P^-1 K_i^T per action
-    c_sat = float(np.min(np.asarray(scenario.u_max, dtype=float) ** 2 / spread))
+    if not np.all(np.isfinite(spread)) or not np.any(spread > 0.0):  # e.g. B = 0 and A stable: K = 0
+        return "the LQR gain at the goal is zero or not finite: the linearisation gives the action no effect"
+    with np.errstate(divide="ignore"):
+        c_sat = float(np.min(np.asarray(scenario.u_max, dtype=float) ** 2 / spread))
     ratio = np.zeros(scenario.Dx) if goal_uncertainty is None else as_vector("goal_uncertainty", goal_uncertainty,
                                                                               scenario.Dx)
     return Handover(x_eq=x_eq, u_eq=np.zeros(scenario.U), K=K, P=P, level=settings.region * c_sat, A=A, B=B,

@@ -253,7 +253,8 @@ class LearnSettings:
             raise InvalidArgumentError(f"controller: expected one of {CONTROLLERS}, got {self.controller!r}")
         if self.controller == "mpc" and self.handover.mode != "off":
             raise InvalidArgumentError("handover.mode: a GP-MPC run (controller = 'mpc') has no searched policy to "
-                                       f"hand over from; expected 'off', got {self.handover.mode!r}")
+                                       f"hand over from; expected 'off' (--set handover.mode=off in a sweep), got "
+                                       f"{self.handover.mode!r}")
         if not isinstance(self.stop_when_solved, (bool, np.bool_)):
             raise InvalidArgumentError(f"stop_when_solved: expected True or False, got {self.stop_when_solved!r}")
         if not isinstance(self.on_plant_failure, str) or self.on_plant_failure not in PLANT_FAILURE_MODES:

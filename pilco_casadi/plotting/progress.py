@@ -16,7 +16,7 @@ from pilco_casadi.learning.scenarios import SOLVED_COST, SOLVED_WINDOW_S
 from pilco_casadi.learning.settings import ROBUST_RATE
 from pilco_casadi.plotting._common import attr, check_path, finish, new_figure, times_vector
 
-__all__ = ["TrialSummary", "plot_learning_curve", "calibration_coverage", "plot_cost_calibration"]
+__all__ = ["TrialSummary", "plot_learning_curve", "plot_success_rate", "calibration_coverage", "plot_cost_calibration"]
 
 
 @dataclass(frozen=True)

@@ -233,7 +233,8 @@ def apply_setting(scenario: Scenario, base: LearnSettings, setting: Setting) -> 
     InvalidArgumentError
         ``--set KEY=VALUE: ...`` naming an unknown key (with the known ones) or why the value is refused.
     """
-    for key, value in setting.changes:
+    # the hand-over first: a setting of GP-MPC (controller = "mpc") needs it off before the controller changes
+    for key, value in sorted(setting.changes, key=lambda change: not change[0].startswith("handover.")):
         if key in _NOT_SETTINGS:
             raise InvalidArgumentError(f"--set {key}: not a setting of a sweep ({_NOT_SETTINGS[key]})")
         path = key.split(".")

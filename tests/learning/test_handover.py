@@ -203,3 +203,66 @@ def test_a_run_with_the_hand_over_executes_saves_and_keeps_the_hybrid(tmp_path):
     assert (tmp_path / "policy.casadi").read_bytes() == bytes_before
     x = np.array([3.0, 0.5])
     assert float(again.policy(x)) == float(saved(x))
+
+
+def test_the_commands_hand_over_and_restart_a_stuck_search_by_default_except_under_gp_mpc(tmp_path):
+    from pilco_casadi.cli import HANDOVER, STALL_TRIALS, _learn_settings, build_parser
+    from pilco_casadi.sweep import parse_settings
+    from pilco_casadi.sweep.spec import apply_setting
+
+    def settings(*options):
+        return _learn_settings(build_parser().parse_args(["learn", "pendulum", *options]))[1]
+
+    default = settings()
+    assert (default.handover.mode, default.stall.trials) == (HANDOVER, STALL_TRIALS) == ("lqr", 3)
+    paper = settings("--handover", "off", "--stall-trials", "0")
+    assert (paper.handover.mode, paper.stall.trials) == ("off", 0)
+    assert settings("--controller", "mpc").handover.mode == "off"  # GP-MPC has no searched policy
+    with pytest.raises(InvalidArgumentError, match="GP-MPC"):
+        settings("--controller", "mpc", "--handover", "lqr")
+    # the sweep's runs take the same defaults; a GP-MPC setting turns the hand-over off in either order
+    base = LearnSettings(handover=ho.HandoverSettings(mode=HANDOVER))
+    sc = get_scenario("pendulum")
+    for options in (["controller=mpc", "handover.mode=off"], ["handover.mode=off", "controller=mpc"]):
+        (setting,) = parse_settings([o for o in options])
+        assert apply_setting(sc, base, setting)[1].controller == "mpc"
+    with pytest.raises(InvalidArgumentError, match="handover.mode=off"):
+        apply_setting(sc, base, parse_settings(["controller=mpc"])[0])
+
+
+def _untrained_gp(sc, n, rng):
+    """A GP conditioned on random inputs and outputs with fixed hyperparameters (no training needed)."""
+    D = len(sc.gp_inputs) + sc.U
+    X, Y = rng.normal(size=(n, D)), 0.1 * rng.normal(size=(n, sc.Dx))
+    log_hyp = np.column_stack([np.log(rng.uniform(0.8, 2.0, size=(sc.Dx, D))), np.full(sc.Dx, np.log(0.5)),
+                               np.full(sc.Dx, np.log(0.05))])
+    return GPModel().set_hyperparameters(X, Y, log_hyp)
+
+
+@pytest.mark.parametrize("name", ["cartpole", "double-pendulum"])
+def test_the_mean_step_and_its_linearisation_follow_each_scenarios_inputs(name):
+    # the cart-pole's GP skips the raw angle (gp_inputs), the double pendulum has two angles and two actions
+    sc = get_scenario(name)
+    gp = _untrained_gp(sc, 30, np.random.default_rng(4))
+    step = ho._mean_step(sc, gp)
+    rng = np.random.default_rng(5)
+    x, u = rng.normal(size=sc.Dx), rng.normal(size=sc.U)
+    np.testing.assert_allclose(np.asarray(step(x, u)).ravel(), _gp_mean_next(sc, gp, x, u), rtol=0, atol=1e-13)
+    A, B = ho.gp_linearisation(sc, gp, x, u)
+    h = 1e-6  # well-conditioned GP (length-scales ~ data spread): rounding ~1e-16 / h, truncation ~h^2
+    fd_A = np.column_stack([(_gp_mean_next(sc, gp, x + h * e, u) - _gp_mean_next(sc, gp, x - h * e, u)) / (2 * h)
+                            for e in np.eye(sc.Dx)])
+    fd_B = np.column_stack([(_gp_mean_next(sc, gp, x, u + h * e) - _gp_mean_next(sc, gp, x, u - h * e)) / (2 * h)
+                            for e in np.eye(sc.U)])
+    np.testing.assert_allclose(A, fd_A, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(B, fd_B, rtol=0, atol=1e-8)
+    hybrid = ho.hybrid_policy(_zero_policy(sc), ho.design_handover(sc, np.eye(sc.Dx) + 0.1 * A, B), sc)
+    assert hybrid.size_in(0) == (sc.Dx, 1) and hybrid.size_out(0) == (sc.U, 1)
+
+
+def test_no_hand_over_when_the_action_has_no_effect_or_the_target_names_no_state(pendulum, near_top):
+    reason = ho.design_handover(pendulum, 0.9 * np.eye(2), np.zeros((2, 1)))
+    assert isinstance(reason, str) and "no effect" in reason
+    odd = pendulum.replace(cost_target=[0.0, 0.0, 0.0, -1.0])  # the sin/cos entries say upright, the angle 0
+    reason = ho.lqr_handover(odd, near_top, ho.HandoverSettings(mode="lqr"))
+    assert isinstance(reason, str) and "disagrees with its sin/cos entries" in reason
