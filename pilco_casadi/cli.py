@@ -258,7 +258,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     except Exception as exc:  # a picture must never cost the run its results or its exit status
         print(f"warning: plots not written: {exc}", file=sys.stderr)
     print(f"results in {out}/ (summary.json, policy.casadi, trial_XX.npz, checkpoint.json, learning_curve.png, "
-          "final_trial.png)")
+          "final_trial.png" + (", success_rate.png)" if settings.evaluation.rollouts > 0 else ")"))
     if result.stop_reason:
         print(f"stopped early: {result.stop_reason}")
     return 0 if result.solved or not args.require_solved else 1

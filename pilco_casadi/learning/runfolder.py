@@ -32,7 +32,8 @@ RUN_FILES = ("checkpoint.json", "checkpoint_*.npz", "trial_*.npz", "prediction_*
              "mpc.casadi", "summary.json", MANIFEST_FILE)
 """Name patterns of the files a learning run writes into its folder."""
 
-RUN_OUTPUTS = ("learning_curve.png", "final_trial.png", "poles.png", "policy.c", "policy.h", "policy.so", "policy.fmu")
+RUN_OUTPUTS = ("learning_curve.png", "final_trial.png", "success_rate.png", "poles.png", "policy.c", "policy.h",
+               "policy.so", "policy.fmu")
 """Files the package writes into a run folder besides the run's own (``plot_run``, ``check``, ``export``)."""
 
 

@@ -9,14 +9,14 @@ from pilco_casadi._util.files import read_verified
 from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.learning.checkpoint import has_checkpoint, read_checkpoint
 from pilco_casadi.learning.scenarios import Scenario
-from pilco_casadi.plotting.progress import plot_learning_curve
+from pilco_casadi.plotting.progress import plot_learning_curve, plot_success_rate
 from pilco_casadi.plotting.trajectories import plot_trajectory
 
 __all__ = ["plot_run"]
 
 
 def plot_run(run_dir: str | Path) -> list[Path]:
-    """Write ``learning_curve.png`` and ``final_trial.png`` into a learning run's folder.
+    """Write ``learning_curve.png``, ``final_trial.png`` and ``success_rate.png`` into a learning run's folder.
 
     Parameters
     ----------
@@ -25,7 +25,8 @@ def plot_run(run_dir: str | Path) -> list[Path]:
 
     Returns
     -------
-    list of Path, the pictures written (the final trial only when the run has one)
+    list of Path, the pictures written (the final trial only when the run has one; the success against experience,
+    :func:`~pilco_casadi.plotting.progress.plot_success_rate`, only when the run judged its policies)
 
     Raises
     ------
@@ -49,4 +50,8 @@ def plot_run(run_dir: str | Path) -> list[Path]:
         plot_trajectory(tr.times, tr.states, tr.actions, tr.costs, state_names=sc.state, action_names=sc.action,
                         units=sc.fmu, path=out / "final_trial.png", action_bounds=sc.u_max)
         written.append(out / "final_trial.png")
+    if any(t.get("success_rate") is not None for t in summary["trials"]):  # the run judged its policies
+        plot_success_rate(summary["trials"], path=out / "success_rate.png", title=f"{sc.name}: success against "
+                          "experience")
+        written.append(out / "success_rate.png")
     return written

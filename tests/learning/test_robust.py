@@ -38,6 +38,10 @@ def test_the_evaluation_leaves_the_runs_own_trials_bit_for_bit_the_same_and_reco
         policy = controller_function(structure, theta, SCENARIO.u_max)
         assert rec.success_rate == success_rate(SCENARIO, policy, evaluation_generator(7), 4).rate
         assert rec.evaluation_wall_s > 0
+    from pilco_casadi.plotting import plot_run  # the run's pictures include its success against experience
+
+    assert plot_run(tmp_path / "judged")[-1] == tmp_path / "judged" / "success_rate.png"
+    assert (tmp_path / "plain" / "success_rate.png") not in plot_run(tmp_path / "plain")
     summary = json.loads((tmp_path / "judged" / "summary.json").read_text())
     assert summary["evaluation_rollouts"] == 4
     assert summary["robust"] is (judged.experience_to_robust_s is not None)
