@@ -266,3 +266,38 @@ def test_no_hand_over_when_the_action_has_no_effect_or_the_target_names_no_state
     odd = pendulum.replace(cost_target=[0.0, 0.0, 0.0, -1.0])  # the sin/cos entries say upright, the angle 0
     reason = ho.lqr_handover(odd, near_top, ho.HandoverSettings(mode="lqr"))
     assert isinstance(reason, str) and "disagrees with its sin/cos entries" in reason
+
+
+class _InterruptAt:
+    """A log stream that raises KeyboardInterrupt (as Ctrl-C would) when the learner reports a given line."""
+
+    def __init__(self, text):
+        self.text = text
+
+    def write(self, line):
+        if self.text in line:
+            raise KeyboardInterrupt
+        return len(line)
+
+    def flush(self):
+        pass
+
+
+@pytest.mark.slow
+def test_a_run_with_the_hand_over_interrupted_and_resumed_equals_the_uninterrupted_one(tmp_path):
+    # the hand-over holds no state of its own: after the resume, each trial designs its gain from the same model
+    sc = get_scenario("pendulum").replace(centres=20)
+    settings = LearnSettings(seed=3, trials=3, search=PolicySearchSettings(max_iter=40, max_time_s=1e4),
+                             handover=ho.HandoverSettings(mode="lqr"))
+    reference = learn(sc, settings, tmp_path / "ref", log=None)
+    with pytest.raises(KeyboardInterrupt):  # inside trial 3, after the checkpoint of trial 2 (its first hybrid)
+        learn(sc, settings, tmp_path / "run", log=_InterruptAt("trial  3 (learned)"))
+    resumed = learn(sc, settings, tmp_path / "run", log=None, resume=True)
+    assert resumed.resumed_from == 3
+    assert [t.handover for t in resumed.trials] == [t.handover for t in reference.trials]
+    assert reference.trials[2].handover["used"] and reference.trials[3].handover["used"]
+    for a, b in zip(resumed.trajectories, reference.trajectories):
+        np.testing.assert_array_equal(a.states, b.states)
+    saved = [ca.Function.load(str(d / "policy.casadi")) for d in (tmp_path / "ref", tmp_path / "run")]
+    for x in (UPRIGHT + [0.01, -0.02], [1.0, 2.0]):
+        assert float(saved[0](x)) == float(saved[1](x))
