@@ -219,7 +219,10 @@ else:
 # curve should stay near the maximum cost (40 steps) for many trials and then fall once a trial brings
 # the outer tip above the horizontal; the exploration weight is largest in the first trials. It does so
 # on 3 of the 5 seeds of the learning benchmark; on the other two the policy keeps both links turning
-# over and the curve stays near 33-36 (the README's learning figures, with 40 learned trials). With the CI
+# over and the curve stays near 33-36 (the README's learning figures, with 40 learned trials, and its hand-over
+# section for runs with the hand-over and the robust stop on unseen seeds). The success plot of section 6 shows
+# how often each policy succeeded: a solved trial is often a lucky one, and the run stops only at a policy that
+# succeeds in at least 18 of 20 fresh rollouts. With the CI
 # settings (two learned trials, 10 centres, 10 iterations) the links only swing near the bottom, the
 # actual cost stays near 40 and the predicted bands are wide, so the coverage figures printed in section 4
 # come out near 100% because the bands span almost everything, not because the model is good. The run
