@@ -33,7 +33,7 @@ import numpy as np
 
 from pilco_casadi._util.validation import as_positive_float, as_vector
 from pilco_casadi.errors import InvalidArgumentError
-from pilco_casadi.learning.scenarios import Scenario
+from pilco_casadi.learning.scenarios import Scenario, augment_states
 
 __all__ = ["HANDOVER_MODES", "HandoverSettings", "Handover", "quadratic_cost_weights", "gp_linearisation",
            "lqr_handover", "design_handover", "hybrid_policy", "handover_steps"]
@@ -181,7 +181,7 @@ def gp_linearisation(scenario: Scenario, gp: Any, x_eq: Any, u_eq: Any) -> tuple
 
 def _goal_uncertainty(scenario: Scenario, gp: Any, x_eq: np.ndarray, u_eq: np.ndarray) -> np.ndarray:
     """Latent standard deviation of the model at the goal over its prior standard deviation, per output."""
-    xa = np.concatenate([x_eq, *[[f(x_eq[i])] for i in scenario.angles for f in (np.sin, np.cos)]])
+    xa = augment_states(x_eq[None, :], list(scenario.angles))[0]
     z = np.concatenate([xa[list(scenario.gp_inputs)], u_eq])[None, :]
     _, var = gp.predict(z)
     D = z.shape[1]
