@@ -1,4 +1,10 @@
-"""Learning benchmark (issue 4): Algorithm 1 over several seeds per scenario, run as a sweep on Dask (issue 16).
+"""Learning benchmark: the learning loop over several seeds per scenario, run as a sweep on Dask.
+
+Two sets of settings (``--defaults``): ``learn``, those of ``pilco-casadi learn SCENARIO --stop-when-solved``
+(every learned policy judged over 20 fresh rollouts, the run stopped at its first robust one, the LQR hand-over,
+restarts after 3 stuck trials: :func:`pilco_casadi.cli.learn_defaults`), the default, and ``paper``, the paper's
+Algorithm 1 (the policies judged after the run, stopped at the first solved trial). ``--set KEY=VALUE`` changes a
+setting as in ``pilco-casadi sweep`` (``--set starts.n=2``); give such runs a ``--tag``.
 
 For every scenario and seed: solved or not, experience to solve and to robust success (s of plant interaction up
 to the first solved trial, and up to the first learned trial whose policy solves at least 90 % of 20 fresh
@@ -9,14 +15,28 @@ script only turns its options into the sweep's setting and its rows into ``bench
 (merged per scenario and tag, so scenarios can be run separately) and
 ``benchmarks/results/learning_<scenario><tag>_calibration.png`` for the first seed.
 
+Every run's final policy is also judged over 20 *held-out* rollouts, from start states that no decision of the
+run saw (``numpy.random.default_rng(HELD_OUT_SEED_OFFSET + seed)``): a run stopped at its first policy with 18 of
+20 successes was selected on those 20, so its rate there is biased upwards; the held-out rate is not. An entry of a
+scenario of the issue's table (:data:`TARGETS`) also says which of its targets the runs meet: robust runs out of
+all, the lowest held-out success of the robust runs' final policies, the median experience to a robust policy and
+the median wall time of a run.
+
 Usage::
 
-    python3 benchmarks/learning.py cartpole --seeds 0 1 2 3 4 5 6 7 8 9
-    python3 benchmarks/learning.py pendubot --seeds 0 1 2 3 4 --workers 2 --stall-trials 5 --tag=-stall5
-    python3 benchmarks/learning.py pendulum double-pendulum --seeds 0
-    python3 benchmarks/learning.py cartpole --seeds 0 1 2 3 4 5 6 7 8 9 --workers 2 --compare-serial
+    python3 benchmarks/learning.py cartpole cartpole-hardware --seeds 20 21 22 23 24 25 26 27 28 29
+    python3 benchmarks/learning.py cartpole --seeds 20 21 22 23 24 --set starts.n=2 --tag=-starts2
+    python3 benchmarks/learning.py cartpole --seeds 0 1 2 3 4 5 6 7 8 9 --defaults paper
+    python3 benchmarks/learning.py pendubot --seeds 0 1 2 3 4 --workers 2 --stall-trials 5 --tag=-stall5 \
+        --defaults paper
+    python3 benchmarks/learning.py cartpole --seeds 0 1 2 3 4 5 6 7 8 9 --workers 2 --compare-serial \
+        --defaults paper
+    python3 benchmarks/learning.py --table cartpole-learn cartpole-hardware-learn
 
-The run folders are ``RUNS/<scenario><tag>-seed<S>`` (``--runs``, default ``runs/benchmark``); a folder that
+The result key of an entry is ``<scenario>-learn<tag>`` for ``--defaults learn`` and ``<scenario><tag>`` for
+``--defaults paper``; ``--table KEY ...`` prints the entries' rows as a Markdown table (the README's) and runs
+nothing. The run folders are ``RUNS/<scenario>-learn<tag>-seed<S>`` and ``RUNS/<scenario><tag>-seed<S>``
+(``--runs``, default ``runs/benchmark``); a folder that
 holds a finished run of the same settings is taken as it is, and an interrupted one continues from its last
 complete trial (the same command again continues a benchmark that was stopped). ``--scheduler ADDRESS`` runs the
 sweep on a cluster of one's own instead of a local one of ``--workers`` processes (default 1: one run after
@@ -49,23 +69,110 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 import numpy as np
 
 from pilco_casadi._util.files import atomic_write_text
+from pilco_casadi.cli import learn_defaults
 from pilco_casadi.learning import LearnSettings
 from pilco_casadi.learning import checkpoint as ckpt
-from pilco_casadi.sweep import Setting, SweepSpec, job_of, run_sweep, run_task
+from pilco_casadi.learning.evaluation import success_rate
+from pilco_casadi.learning.runs import load_policy
+from pilco_casadi.sweep import RunSpec, Setting, SweepSpec, job_of, parse_settings, run_sweep, run_task
 
 RESULTS = Path(__file__).resolve().parent / "results"
+ROLLOUTS = 20
+
+
+HELD_OUT_SEED_OFFSET = 30_000
+"""The held-out rollouts of a run with seed S use ``default_rng(HELD_OUT_SEED_OFFSET + S)`` (the run's own
+evaluation uses :func:`pilco_casadi.learning.evaluation.evaluation_generator`, 10 000 + S)."""
+
+TARGETS: dict[str, dict[str, float]] = {
+    "cartpole": {"min_success": 0.95, "max_median_experience_s": 12.0, "max_median_wall_s": 60.0},
+    "cartpole-hardware": {"min_success": 0.95, "max_median_experience_s": 17.5, "max_median_wall_s": 60.0},
+    "pendubot": {"min_success": 0.9, "max_median_experience_s": 60.0, "max_median_wall_s": 600.0},
+    "double-pendulum": {"min_success": 0.9, "max_median_experience_s": 30.0, "max_median_wall_s": 600.0},
+}
+"""The targets of the reliability issue per scenario: every run robust, every robust run's final policy at least
+``min_success`` over 20 fresh rollouts, the median experience to a robust policy and the median wall time of a
+run at most the given ones (each on at least 5 seeds that nothing was tuned on)."""
+
+PAPER_DEFAULTS = {"optimizer": "lbfgs", "max_iter": 150, "max_search_time": 600.0, "stall_trials": 0}
+"""The values of the options that ``--defaults paper`` always passes (those of the runs before the sweep)."""
 
 
 def setting_of(args: argparse.Namespace) -> Setting:
-    """The sweep's setting of the options (the settings of the benchmark runs before the sweep existed)."""
-    changes: list[tuple[str, object]] = [("search.method", args.optimizer), ("search.max_iter", args.max_iter),
-                                         ("search.max_time_s", args.max_search_time),
-                                         ("stop_when_solved", not args.all_trials),
-                                         ("stall.trials", args.stall_trials)]
+    """The sweep's setting of the options: for ``--defaults paper`` the settings of the benchmark runs before the
+    sweep existed; for ``--defaults learn`` only the options given, on top of those of ``pilco-casadi learn``."""
+    options = {k: getattr(args, k) for k in PAPER_DEFAULTS}
+    if args.defaults == "paper":
+        options = {k: PAPER_DEFAULTS[k] if v is None else v for k, v in options.items()}
+    changes: list[tuple[str, object]] = []
+    for key, option in (("search.method", "optimizer"), ("search.max_iter", "max_iter"),
+                        ("search.max_time_s", "max_search_time")):
+        if options[option] is not None:
+            changes.append((key, options[option]))
+    changes.append(("stop_when_solved", not args.all_trials))
+    if options["stall_trials"] is not None:
+        changes.append(("stall.trials", options["stall_trials"]))
     for key, value in (("trials", args.trials), ("centres", args.centres), ("b0", args.b0)):
         if value is not None:
             changes.append((key, value))
-    return Setting(tuple(changes), args.tag.lstrip("-"))
+    if args.set:
+        given = parse_settings(list(args.set))
+        if len(given) != 1:
+            raise SystemExit("--set: one value per key here (one setting per benchmark entry)")
+        changes += list(given[0].changes)
+    return Setting(tuple(changes), label_of(args))
+
+
+def label_of(args: argparse.Namespace) -> str:
+    """The setting's label (run folders ``<scenario>-<label>-seed<S>``)."""
+    return ("learn" + args.tag) if args.defaults == "learn" else args.tag.lstrip("-")
+
+
+def key_of(name: str, args: argparse.Namespace) -> str:
+    """The entry's key in ``learning.json``."""
+    return name + ("-learn" if args.defaults == "learn" else "") + args.tag
+
+
+def base_of(args: argparse.Namespace) -> LearnSettings:
+    return learn_defaults(ROLLOUTS) if args.defaults == "learn" else LearnSettings()
+
+
+def held_out_success(run: RunSpec) -> float | None:
+    """The final policy's success over 20 held-out rollouts (None without a ``policy.casadi``)."""
+    path = run.run_dir / "policy.casadi"
+    if not path.is_file():
+        return None
+    rng = np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed)
+    return success_rate(run.scenario, load_policy(path), rng, ROLLOUTS).rate
+
+
+def _median(values: list) -> float | None:
+    values = [v for v in values if v is not None]
+    return statistics.median(values) if values else None
+
+
+def targets_of(name: str, runs: list[dict]) -> dict | None:
+    """The issue's targets of scenario ``name`` against the runs (None for a scenario without targets)."""
+    target = TARGETS.get(name)
+    if target is None:
+        return None
+    robust = [r for r in runs if r["experience_to_robust_s"] is not None]
+    success = [r["held_out_success_20"] for r in robust]
+    measured = {
+        "robust": f"{len(robust)}/{len(runs)}",
+        "min_success": min(success) if success and None not in success else None,
+        "median_experience_s": _median([r["experience_to_robust_s"] for r in robust]),
+        "median_wall_s": _median([r["wall_s"] for r in runs]),
+    }
+    met = {
+        "robust": len(runs) >= 5 and len(robust) == len(runs),
+        "min_success": measured["min_success"] is not None and measured["min_success"] >= target["min_success"],
+        "median_experience_s": len(robust) == len(runs) and measured["median_experience_s"] is not None
+        and measured["median_experience_s"] <= target["max_median_experience_s"],
+        "median_wall_s": measured["median_wall_s"] is not None
+        and measured["median_wall_s"] <= target["max_median_wall_s"],
+    }
+    return {"target": target, "measured": measured, "met": met, "all_met": all(met.values())}
 
 
 def _machine() -> dict:
@@ -81,6 +188,7 @@ def _commit() -> str:
 
 def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec) -> dict:
     """The ``learning.json`` entry of one scenario's rows."""
+    run_of = {run.name: run for run in spec.runs}
     runs = []
     for row in rows:
         summary = json.loads((spec.out / row["run"] / "summary.json").read_text())
@@ -91,7 +199,9 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
             "experience_to_robust_s": row["experience_to_robust_s"], "wall_s": row["wall_s"],
             "reused": row["run"] in result.skipped, "resumed": bool(row.get("resumed_from")),
             "median_search_wall_s": statistics.median(searches) if searches else None,
-            "success_rate_20": row["success_rate"], "worker": row["worker"], "attempts": row["attempts"],
+            "success_rate_20": row["success_rate"], "success_rates": row.get("success_rates", {}),
+            "held_out_success_20": held_out_success(run_of[row["run"]]),
+            "worker": row["worker"], "attempts": row["attempts"],
             "trials": [{k: t[k] for k in ("kind", "experience_s", "predicted_cost", "actual_cost", "predicted_lost_s",
                                           "solved", "gp_wall_s", "search_wall_s", "search_iterations")}
                        for t in trials],
@@ -99,8 +209,10 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
         })
     solved = [r for r in runs if r["solved"]]
     return {
+        "defaults": args.defaults, "changes": dict(spec.settings[0].changes),
         "settings": {k: getattr(args, k) for k in ("trials", "centres", "b0", "optimizer", "max_iter",
                                                    "max_search_time", "stall_trials")},
+        "targets": targets_of(spec.scenarios[0], runs),
         "workers": result.workers, "cluster": result.cluster, "sweep": str(spec.out / "sweep.json"),
         "reused_seeds": [r["seed"] for r in runs if r["reused"]],
         "resumed_seeds": [r["seed"] for r in runs if r["resumed"] and not r["reused"]],
@@ -108,6 +220,7 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
         "n_robust": sum(r["experience_to_robust_s"] is not None for r in runs),
         "median_experience_to_solve_s": (statistics.median([r["experience_to_solve_s"] for r in solved])
                                          if solved else None),
+        "median_experience_to_robust_s": _median([r["experience_to_robust_s"] for r in runs]),
         "median_wall_s": statistics.median([r["wall_s"] for r in runs if r["wall_s"] is not None] or [0.0]),
         "median_search_wall_s": statistics.median(
             [r["median_search_wall_s"] for r in runs if r["median_search_wall_s"]] or [0.0]),
@@ -133,21 +246,56 @@ def calibration_plot(name: str, run_dir: Path) -> Path | None:
 
 
 def benchmark(name: str, args: argparse.Namespace) -> None:
-    spec = SweepSpec([name], list(args.seeds), [setting_of(args)], args.runs, base=LearnSettings())
+    spec = SweepSpec([name], list(args.seeds), [setting_of(args)], args.runs, base=base_of(args), rollouts=ROLLOUTS)
     result = run_sweep(spec, scheduler=args.scheduler, workers=None if args.scheduler else args.workers,
                        log=None if args.quiet else sys.stdout)
     if result.failed:
         raise SystemExit(f"{name}: run(s) failed: {', '.join(result.failed)}; the same command continues them")
     entry = entry_of(result.rows, result, args, spec)
-    plot = calibration_plot(name + args.tag, Path(entry["runs"][0]["run_dir"]))
+    key = key_of(name, args)
+    plot = calibration_plot(key, Path(entry["runs"][0]["run_dir"]))
     entry["calibration_plot"] = None if plot is None else str(plot.relative_to(RESULTS.parent.parent))
     out_file = RESULTS / "learning.json"
     # read just before writing: other scenarios may be benchmarked by other processes at the same time
     data = json.loads(out_file.read_text()) if out_file.exists() else {}
-    data[name + args.tag] = entry
+    data[key] = entry
     atomic_write_text(out_file, json.dumps(data, indent=2))
-    print(f"{name}: {entry['n_solved']}/{entry['n_seeds']} solved, median experience "
-          f"{entry['median_experience_to_solve_s']} s, median wall {entry['median_wall_s']:.0f} s -> {out_file}")
+    print(f"{key}: {entry['n_solved']}/{entry['n_seeds']} solved, {entry['n_robust']} robust, median experience "
+          f"to robust {entry['median_experience_to_robust_s']} s, median wall {entry['median_wall_s']:.0f} s "
+          f"-> {out_file}")
+    print(table([key], data))
+
+
+def _s(value: float | None, unit: str = " s") -> str:
+    return "-" if value is None else f"{value:g}{unit}"
+
+
+def table(keys: list[str], data: dict) -> str:
+    """The Markdown table of the entries ``keys`` of ``learning.json`` ``data``: per entry its robust runs,
+    median experience to a robust policy, held-out success of the final policies, median wall time, and the
+    seeds that were not robust; targets met or missed for a scenario of :data:`TARGETS`."""
+    lines = ["| entry | seeds | robust | median experience to robust (range) | held-out success of the final "
+             "policies | median wall time of a run (range) | targets missed |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for key in keys:
+        if key not in data:
+            raise SystemExit(f"--table: no entry {key!r} in learning.json; it has {sorted(data)}")
+        e = data[key]
+        runs = e["runs"]
+        robust = [r for r in runs if r.get("experience_to_robust_s") is not None]
+        exp = [r["experience_to_robust_s"] for r in robust]
+        wall = [r["wall_s"] for r in runs if r["wall_s"] is not None]
+        held = [r.get("held_out_success_20") for r in runs]
+        failed = [str(r["seed"]) for r in runs if r.get("experience_to_robust_s") is None]
+        seeds = ",".join(str(r["seed"]) for r in runs)
+        exp_text = "-" if not exp else f"{_s(statistics.median(exp))} ({min(exp):g}-{max(exp):g})"
+        wall_text = "-" if not wall else f"{statistics.median(wall):.0f} s ({min(wall):.0f}-{max(wall):.0f})"
+        held_text = ", ".join("-" if h is None else f"{h:g}" for h in held)
+        robust_text = f"{len(robust)}/{len(runs)}" + (f" (not: {', '.join(failed)})" if failed else "")
+        t = e.get("targets")
+        missed = "-" if t is None else (", ".join(k for k, ok in t["met"].items() if not ok) or "none")
+        lines.append(f"| `{key}` | {seeds} | {robust_text} | {exp_text} | {held_text} | {wall_text} | {missed} |")
+    return "\n".join(lines)
 
 
 def _same_trials(a: Path, b: Path) -> bool:
@@ -180,8 +328,8 @@ def compare_serial(name: str, args: argparse.Namespace) -> None:
     """The same runs one after another in this process, then as a sweep on ``args.workers`` workers."""
     root = Path(args.runs) / f"compare-{name}{args.tag}"
     shutil.rmtree(root, ignore_errors=True)
-    serial_spec = SweepSpec([name], list(args.seeds), [setting_of(args)], root / "serial")
-    sweep_spec = SweepSpec([name], list(args.seeds), [setting_of(args)], root / "sweep")
+    serial_spec = SweepSpec([name], list(args.seeds), [setting_of(args)], root / "serial", base=base_of(args))
+    sweep_spec = SweepSpec([name], list(args.seeds), [setting_of(args)], root / "sweep", base=base_of(args))
     load_before = os.getloadavg()
     t0 = time.perf_counter()
     serial_rows = []
@@ -212,19 +360,25 @@ def compare_serial(name: str, args: argparse.Namespace) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("scenarios", nargs="+")
+    ap.add_argument("scenarios", nargs="*")
+    ap.add_argument("--defaults", choices=["learn", "paper"], default="learn",
+                    help="the settings of `pilco-casadi learn` (default) or the paper's Algorithm 1")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="a setting of every run, as `pilco-casadi sweep --set` (one value); use with --tag")
+    ap.add_argument("--table", nargs="+", metavar="KEY", default=None,
+                    help="print the Markdown table of these entries of learning.json and run nothing")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--trials", type=int, default=None, help="learned trials per run (default: the scenario's)")
     ap.add_argument("--centres", type=int, default=None)
     ap.add_argument("--b0", type=float, default=None, help="exploration weight of the first learned trial "
                     "(default: the scenario's); use with --tag, e.g. --b0 -0.5 --tag=-b05")
-    ap.add_argument("--optimizer", choices=["lbfgs", "ipopt"], default="lbfgs")
-    ap.add_argument("--max-iter", type=int, default=150)
-    ap.add_argument("--max-search-time", type=float, default=600.0)
+    ap.add_argument("--optimizer", choices=["lbfgs", "ipopt"], default=None)
+    ap.add_argument("--max-iter", type=int, default=None)
+    ap.add_argument("--max-search-time", type=float, default=None)
     ap.add_argument("--all-trials", action="store_true", help="do not stop at the first solved trial")
-    ap.add_argument("--stall-trials", type=int, default=0, help="restart the policy search from a fresh initial "
-                    "policy after this many learned trials with predicted costs within 0.5 (LearnSettings."
-                    "stall.trials; 0: never); use with --tag")
+    ap.add_argument("--stall-trials", type=int, default=None, help="restart the policy search from a fresh "
+                    "initial policy after this many learned trials with predicted costs within 0.5 (LearnSettings."
+                    "stall.trials; 0: never; default: 3 with --defaults learn, 0 with paper); use with --tag")
     ap.add_argument("--runs", default="runs/benchmark")
     ap.add_argument("--quiet", action="store_true")
     where = ap.add_mutually_exclusive_group()
@@ -234,6 +388,11 @@ def main() -> None:
                     "sweep on --workers workers (-> results/sweep_<scenario>.json)")
     ap.add_argument("--tag", default="", help="suffix of the result key and the run folders, e.g. '-ipopt'")
     args = ap.parse_args()
+    if args.table:
+        print(table(args.table, json.loads((RESULTS / "learning.json").read_text())))
+        return
+    if not args.scenarios:
+        ap.error("give at least one scenario (or --table KEY ...)")
     RESULTS.mkdir(parents=True, exist_ok=True)
     for name in args.scenarios:
         (compare_serial if args.compare_serial else benchmark)(name, args)

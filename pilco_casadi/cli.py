@@ -54,12 +54,16 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from pilco_casadi.errors import InvalidArgumentError, PilcoError  # noqa: E402 (after the thread setting)
 
-__all__ = ["build_parser", "main", "SUBCOMMANDS", "error_line"]
+if TYPE_CHECKING:
+    from pilco_casadi.learning.settings import LearnSettings
+
+__all__ = ["build_parser", "main", "SUBCOMMANDS", "error_line", "learn_defaults"]
 
 #: Exit status of a command stopped by an interrupt (128 + SIGINT, as shells report it).
 INTERRUPTED = 130
@@ -414,17 +418,35 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_export)
 
 
-def _cmd_sweep(args: argparse.Namespace) -> int:
+def learn_defaults(rollouts: int = EVALUATE_ROLLOUTS) -> LearnSettings:
+    """The settings of ``pilco-casadi learn SCENARIO`` without options, apart from its seed and
+    ``--stop-when-solved``: every learned policy judged over ``rollouts`` fresh rollouts, the hand-over
+    (:data:`HANDOVER`) and restarts on a stall (:data:`STALL_TRIALS`). A sweep's runs start from them, and
+    ``benchmarks/learning.py`` measures them.
+
+    Parameters
+    ----------
+    rollouts : fresh rollouts per judged policy (0: none judged)
+
+    Returns
+    -------
+    LearnSettings
+    """
     from pilco_casadi.learning.handover import HandoverSettings
     from pilco_casadi.learning.settings import EvaluationSettings, LearnSettings, StallSettings
+
+    return LearnSettings(evaluation=EvaluationSettings(rollouts=rollouts), handover=HandoverSettings(mode=HANDOVER),
+                         stall=StallSettings(trials=STALL_TRIALS))
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
     from pilco_casadi.sweep import SweepSpec, parse_seeds, parse_settings, run_sweep
 
     try:
         options = list(args.set or []) + (["stop_when_solved=true"] if args.stop_when_solved else [])
         # as `pilco-casadi learn`: every learned trial's policy judged over the fresh rollouts during the run, the
         # hand-over and the restarts on a stall of its defaults (--set changes them)
-        base = LearnSettings(evaluation=EvaluationSettings(rollouts=args.rollouts),
-                             handover=HandoverSettings(mode=HANDOVER), stall=StallSettings(trials=STALL_TRIALS))
+        base = learn_defaults(args.rollouts)
         spec = SweepSpec(list(args.scenarios), parse_seeds(args.seeds), parse_settings(options), args.out,
                          base=base, rollouts=args.rollouts)
         result = run_sweep(spec, scheduler=args.scheduler, workers=args.workers, timeout_s=args.connect_timeout)

@@ -1,6 +1,7 @@
 """The LQR hand-over: the learned model's linearisation at the goal, the gain and its switch region, the hybrid
 policy as one CasADi Function, and the learner running it."""
 
+import dataclasses
 import json
 
 import casadi as ca
@@ -206,7 +207,7 @@ def test_a_run_with_the_hand_over_executes_saves_and_keeps_the_hybrid(tmp_path):
 
 
 def test_the_commands_hand_over_and_restart_a_stuck_search_by_default_except_under_gp_mpc(tmp_path):
-    from pilco_casadi.cli import HANDOVER, STALL_TRIALS, _learn_settings, build_parser
+    from pilco_casadi.cli import HANDOVER, STALL_TRIALS, _learn_settings, build_parser, learn_defaults
     from pilco_casadi.sweep import parse_settings
     from pilco_casadi.sweep.spec import apply_setting
 
@@ -220,7 +221,10 @@ def test_the_commands_hand_over_and_restart_a_stuck_search_by_default_except_und
     assert settings("--controller", "mpc").handover.mode == "off"  # GP-MPC has no searched policy
     with pytest.raises(InvalidArgumentError, match="GP-MPC"):
         settings("--controller", "mpc", "--handover", "lqr")
-    # the sweep's runs take the same defaults; a GP-MPC setting turns the hand-over off in either order
+    # the sweep's runs (and benchmarks/learning.py's) start from the learn command's settings, seed and stop rule
+    # aside; a GP-MPC setting turns the hand-over off in either order
+    assert learn_defaults() == dataclasses.replace(default, seed=0, stop_when_solved=False)
+    assert learn_defaults(5).evaluation.rollouts == 5
     base = LearnSettings(handover=ho.HandoverSettings(mode=HANDOVER))
     sc = get_scenario("pendulum")
     for options in (["controller=mpc", "handover.mode=off"], ["handover.mode=off", "controller=mpc"]):
