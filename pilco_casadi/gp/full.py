@@ -38,6 +38,7 @@ from pilco_casadi.gp.kernels import (
     cholesky_quiet,
     inverse_from_cholesky,
     se_kernel,
+    se_kernel_column,
 )
 from pilco_casadi.gp.kernels import blas_threads as _blas_threads
 
@@ -753,10 +754,8 @@ class GPModel:
         variances = []
         for a in range(E):
             theta = self.log_hyp_[a]
-            inv_ell = np.exp(-theta[:D])
             alpha2 = float(np.exp(2.0 * theta[D]))
-            diff = casadi.DM(self.X_ * inv_ell) - casadi.repmat((x * casadi.DM(inv_ell)).T, n, 1)
-            k = alpha2 * casadi.exp(-0.5 * casadi.sum2(diff**2))
+            k = se_kernel_column(x, self.X_, theta[:D], theta[D])
             means.append(casadi.dot(casadi.DM(self.beta_[:, a]), k))
             v = casadi.fmax(alpha2 - casadi.bilin(casadi.DM(self.iK_[a]), k, k), 0.0)
             if include_noise:

@@ -15,7 +15,9 @@ import contextlib
 import functools
 import warnings
 from collections.abc import Iterator
+from typing import TypeVar
 
+import casadi
 import numpy as np
 import scipy.linalg.lapack
 from numpy.typing import ArrayLike
@@ -27,12 +29,15 @@ from pilco_casadi.errors import CholeskyError, InvalidArgumentError
 __all__ = [
     "CholeskyError",
     "se_kernel",
+    "se_kernel_column",
     "cholesky_jitter",
     "inverse_from_cholesky",
     "blas_threads",
 ]
 
 LOG_2PI = float(np.log(2.0 * np.pi))
+
+_Symbolic = TypeVar("_Symbolic", casadi.SX, casadi.MX)
 
 
 def se_kernel(X1: ArrayLike, X2: ArrayLike, log_ell: ArrayLike, log_alpha: float) -> np.ndarray:
@@ -55,6 +60,25 @@ def se_kernel(X1: ArrayLike, X2: ArrayLike, log_ell: ArrayLike, log_alpha: float
     d2 = np.sum(A**2, 1)[:, None] + np.sum(B**2, 1)[None, :] - 2.0 * A @ B.T
     np.maximum(d2, 0.0, out=d2)
     return np.exp(2.0 * log_alpha - 0.5 * d2)
+
+
+def se_kernel_column(z: _Symbolic, X: np.ndarray, log_ell: np.ndarray, log_alpha: float) -> _Symbolic:
+    """The SE-ARD kernel between a symbolic input and fixed points, ``k(X, z)``, as a CasADi expression: what
+    the mean ``k(X, z)^T beta`` (and the variance) of a GP at a deterministic input is built from.
+
+    Parameters
+    ----------
+    z : (D, 1) casadi.SX or casadi.MX, the input
+    X : (n, D) array, the training (or inducing) inputs
+    log_ell : (D,) array of log length-scales; log_alpha : float, log signal standard deviation
+
+    Returns
+    -------
+    (n, 1) expression of ``z``'s type, ``alpha^2 exp(-|diag(1/ell) (x_i - z)|^2 / 2)``
+    """
+    inv_ell = np.exp(-np.asarray(log_ell, dtype=float))
+    diff = casadi.DM(np.asarray(X, dtype=float) * inv_ell) - casadi.repmat((z * casadi.DM(inv_ell)).T, X.shape[0], 1)
+    return float(np.exp(2.0 * log_alpha)) * casadi.exp(-0.5 * casadi.sum2(diff**2))
 
 
 def cholesky_jitter(

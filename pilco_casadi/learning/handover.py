@@ -33,6 +33,7 @@ import numpy as np
 
 from pilco_casadi._util.validation import as_positive_float, as_vector
 from pilco_casadi.errors import InvalidArgumentError
+from pilco_casadi.gp.kernels import se_kernel_column
 from pilco_casadi.learning.scenarios import Scenario, augment_states
 
 __all__ = ["HANDOVER_MODES", "HandoverSettings", "Handover", "quadratic_cost_weights", "gp_linearisation",
@@ -147,12 +148,8 @@ def _mean_step(scenario: Scenario, gp: Any) -> ca.Function:
     z = ca.vertcat(xa[list(scenario.gp_inputs)], u)
     if z.shape[0] != D:
         raise InvalidArgumentError(f"gp: expected a model of {z.shape[0]} inputs for {scenario.name}, got {D}")
-    means = []
-    for a in range(scenario.Dx):
-        inv_ell = np.exp(-log_hyp[a, :D])
-        diff = ca.DM(X * inv_ell) - ca.repmat((z * ca.DM(inv_ell)).T, X.shape[0], 1)
-        k = math.exp(2.0 * log_hyp[a, D]) * ca.exp(-0.5 * ca.sum2(diff**2))
-        means.append(ca.dot(ca.DM(beta[:, a]), k))
+    means = [ca.dot(ca.DM(beta[:, a]), se_kernel_column(z, X, log_hyp[a, :D], log_hyp[a, D]))
+             for a in range(scenario.Dx)]
     return ca.Function("mean_step", [x, u], [x + ca.vertcat(*means)], ["x", "u"], ["x_next"])
 
 
