@@ -154,10 +154,11 @@ the LQR gain near the goal, which made the cart-pole and ``cartpole-hardware`` r
 
 STALL_TRIALS = 3
 """Restarts of the policy search on a stall in ``pilco-casadi learn`` and ``sweep`` (``--stall-trials``;
-``--set stall.trials=0`` in a sweep): after 3 unsolved learned trials whose predicted costs span at most 0.5, a
-fresh initial policy. It fires only in runs that are stuck: on the unseen seeds 10-19 of the cart-pole and
-``cartpole-hardware``, with the hand-over, it fired in the 5 runs that never solved without it and brought 4 of them
-to a robust policy (README). 0 is the paper's Algorithm 1."""
+``--set stall.trials=0`` in a sweep): after 3 learned trials whose predicted costs span at most 0.5 and none of
+whose policies is robust (none solved, with ``--evaluate 0``), a fresh initial policy. It fires only in runs that
+are stuck: on the unseen seeds 10-19 of the cart-pole and ``cartpole-hardware``, with the hand-over, it fired in
+the 5 runs that never solved without it and brought 4 of them to a robust policy (README). 0 is the paper's
+Algorithm 1."""
 
 
 def _learn_settings(args: argparse.Namespace) -> tuple:
@@ -320,7 +321,8 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    help="after a trial in which the FMU failed: go on learning (default) or stop the run")
     p.add_argument("--stall-trials", type=int, default=None, metavar="K",
                    help="restart the policy search from a fresh initial policy after K learned trials whose "
-                   f"predicted costs span at most 0.5 without a solved one (default {STALL_TRIALS}; 0: never, as in "
+                   f"predicted costs span at most 0.5 without a robust policy (without a solved trial under --evaluate "
+                   f"0) (default {STALL_TRIALS}; 0: never, as in "
                    "the paper)")
     p.add_argument("--no-compile", action="store_true",
                    help="evaluate the horizon on CasADi's virtual machine only, without native kernels (slower)")

@@ -223,6 +223,13 @@ def _random_actions(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
     return rng.uniform(-scenario.u_max, scenario.u_max, size=(scenario.steps, scenario.U))
 
 
+def _progress(rec: TrialRecord) -> bool:
+    """Whether a learned trial ends a stall: its policy judged robust when the run judged it (a solved trial
+    whose policy fails in more than a tenth of the fresh rollouts is no way out of a plateau that the robust rule
+    stops at), else the trial solved."""
+    return _evaluation.is_robust(rec.success_rate) if rec.success_rate is not None else rec.solved
+
+
 def _stall(records: list[TrialRecord], settings: LearnSettings) -> str | None:
     """Why the next search restarts on a stall (see :class:`~pilco_casadi.learning.settings.StallSettings`),
     or None when it does not."""
@@ -232,7 +239,7 @@ def _stall(records: list[TrialRecord], settings: LearnSettings) -> str | None:
     learned = [r for r in records if r.kind == "learned"]
     restarts = [i for i, r in enumerate(learned) if r.search_start == "stall"]
     recent = learned[restarts[-1] + 1 if restarts else 0:][-k:]
-    if len(recent) < k or any(r.solved or r.predicted_cost is None for r in recent):
+    if len(recent) < k or any(_progress(r) or r.predicted_cost is None for r in recent):
         return None
     costs = [r.predicted_cost for r in recent if r.predicted_cost is not None]  # all of them (checked above)
     span = max(costs) - min(costs)

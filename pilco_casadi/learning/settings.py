@@ -66,11 +66,13 @@ class StallSettings:
     Attributes
     ----------
     trials : 0 (never restart) or K >= 2: when the predicted costs of the last K learned trials (counted since
-        the last stall restart) span at most ``tolerance`` and none was solved, the next policy search starts
+        the last stall restart) span at most ``tolerance`` and none was solved (none was robust, when the run
+        judges its policies over fresh rollouts: ``evaluation.rollouts > 0``), the next policy search starts
         from a fresh initial policy instead of the previous one, and the policy it finds is executed. A run
         that stalls keeps executing one policy whose prediction loses track of the angles at the same step
-        (``TrialRecord.predicted_lost_s``), so its data no longer change its model; a new start gives the
-        search another local optimum, and the plant other data.
+        (``TrialRecord.predicted_lost_s``), or one that swings up in some rollouts and not in others, so its
+        data no longer change its model; a new start gives the search another local optimum, and the plant
+        other data.
     tolerance : span of predicted cost that counts as a stall (units of the cost)
     """
 

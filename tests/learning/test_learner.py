@@ -115,6 +115,13 @@ def test_a_stall_is_a_run_of_learned_trials_whose_predicted_costs_stay_within_th
     assert _stall(flat, LearnSettings()) is None  # off by default, as in the paper
     flat[3].solved = True
     assert _stall(flat, st) is None  # a solved trial is no stall
+    # when the run judges its policies, a solved trial whose policy is not robust is no way out of the stall
+    flat[3].success_rate = 0.75
+    assert "trials 2-4" in _stall(flat, st)
+    flat[3].success_rate = 0.9
+    assert _stall(flat, st) is None
+    flat[3].solved = False  # a robust policy ends the stall even when its own trial failed
+    assert _stall(flat, st) is None
     # after a restart, the trials before it no longer count
     after = [random, _record(1, 36.0), _record(2, 36.4), _record(3, 36.2, start="stall"),
              _record(4, 36.3), _record(5, 36.3)]
