@@ -16,8 +16,8 @@ Subcommands
     checkpoints and plots to DIR. Every learned trial's policy is judged over K fresh rollouts (default 20; ``--evaluate
     0`` for none), and ``--stop-when-solved`` stops at the first robust policy (success >= 0.9). By default the
     trials hand over to an LQR gain near the goal (``--handover off`` for none) and the policy search restarts
-    from a fresh policy after 3 stuck trials (``--stall-trials 0`` for never): :data:`HANDOVER`,
-    :data:`STALL_TRIALS`.
+    from a fresh policy, beside the current one, after 3 stuck trials (``--stall-trials 0`` for never):
+    :data:`HANDOVER`, :data:`STALL_TRIALS`, :data:`STALL_MODE`.
     ``learn --resume DIR`` continues a stopped run from its last complete trial. A DIR holding another run
     is refused unless ``--overwrite`` is given (the old run is moved aside); Ctrl-C stops with one line
     naming the last saved trial and exit status 130.
@@ -139,8 +139,8 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
 
 
 _LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "optimizer", "max_iter", "max_search_time",
-                      "stop_when_solved", "on_plant_failure", "stall_trials", "no_compile", "evaluate", "starts",
-                      "constraints", "controller", "mpc_horizon", "handover")
+                      "stop_when_solved", "on_plant_failure", "stall_trials", "stall_mode", "no_compile", "evaluate",
+                      "starts", "constraints", "controller", "mpc_horizon", "handover")
 
 
 EVALUATE_ROLLOUTS = 20
@@ -159,6 +159,13 @@ whose policies is robust (none solved, with ``--evaluate 0``), a fresh initial p
 are stuck: on the unseen seeds 10-19 of the cart-pole and ``cartpole-hardware``, with the hand-over, it fired in
 the 5 runs that never solved without it and brought 4 of them to a robust policy (README). 0 is the paper's
 Algorithm 1."""
+
+STALL_MODE = "compete"
+"""What the search after a stall does in ``pilco-casadi learn`` and ``sweep`` (``--stall-mode``, ``--set
+stall.mode=...``): ``"compete"``, a search from a fresh initial policy beside one from the current policy, the
+lower objective executed (:class:`~pilco_casadi.learning.settings.StallSettings`). A fresh restart alone threw
+away policies that were close: ``cartpole-hardware`` seed 23 went from success 0.7-0.85 back to 0.0-0.2, and a
+pendubot run from a predicted cost of 26.6 back to 36 (README)."""
 
 
 def _learn_settings(args: argparse.Namespace) -> tuple:
@@ -209,7 +216,7 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
                              stop_when_solved=args.stop_when_solved,
                              on_plant_failure=args.on_plant_failure or "continue",
                              stall=StallSettings(trials=STALL_TRIALS if args.stall_trials is None
-                                                 else args.stall_trials),
+                                                 else args.stall_trials, mode=args.stall_mode or STALL_MODE),
                              compile=CompileSettings(enabled=not args.no_compile),
                              evaluation=EvaluationSettings(rollouts=EVALUATE_ROLLOUTS if args.evaluate is None
                                                            else args.evaluate),
@@ -324,6 +331,9 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    f"predicted costs span at most 0.5 without a robust policy (without a solved trial under --evaluate "
                    f"0) (default {STALL_TRIALS}; 0: never, as in "
                    "the paper)")
+    p.add_argument("--stall-mode", choices=["restart", "compete"], default=None,
+                   help="after a stall, search from a fresh initial policy alone (restart) or beside the current "
+                   f"policy, executing the lower objective (compete); default {STALL_MODE}")
     p.add_argument("--no-compile", action="store_true",
                    help="evaluate the horizon on CasADi's virtual machine only, without native kernels (slower)")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")
@@ -423,8 +433,8 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
 def learn_defaults(rollouts: int = EVALUATE_ROLLOUTS) -> LearnSettings:
     """The settings of ``pilco-casadi learn SCENARIO`` without options, apart from its seed and
     ``--stop-when-solved``: every learned policy judged over ``rollouts`` fresh rollouts, the hand-over
-    (:data:`HANDOVER`) and restarts on a stall (:data:`STALL_TRIALS`). A sweep's runs start from them, and
-    ``benchmarks/learning.py`` measures them.
+    (:data:`HANDOVER`) and restarts on a stall (:data:`STALL_TRIALS`, :data:`STALL_MODE`). A sweep's runs start
+    from them, and ``benchmarks/learning.py`` measures them.
 
     Parameters
     ----------
@@ -438,7 +448,7 @@ def learn_defaults(rollouts: int = EVALUATE_ROLLOUTS) -> LearnSettings:
     from pilco_casadi.learning.settings import EvaluationSettings, LearnSettings, StallSettings
 
     return LearnSettings(evaluation=EvaluationSettings(rollouts=rollouts), handover=HandoverSettings(mode=HANDOVER),
-                         stall=StallSettings(trials=STALL_TRIALS))
+                         stall=StallSettings(trials=STALL_TRIALS, mode=STALL_MODE))
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:

@@ -92,8 +92,9 @@ search), a fresh initial policy after a stall, a fresh initial policy because th
 at the current one, or nowhere (the objective was not finite at either start: the current policy is kept).
 With several starts (``LearnSettings.starts``, :mod:`pilco_casadi.learning.multistart`) it is the winning
 start's: the current policy, one of the fresh initial policies, a perturbed copy of the current policy
-(``"perturbed"``), or ``"stall"`` whenever the searches were a restart on a stall, whichever start won (the
-record's ``search_message`` names the winner); ``"kept"`` when no start could search."""
+(``"perturbed"``), or ``"stall"`` whenever the searches were a restart on a stall, whichever new start won
+(the record's ``search_message`` names the winner), ``"previous"`` when the current policy won such a search
+(``StallSettings.mode = "compete"``); ``"kept"`` when no start could search."""
 
 
 @dataclass
@@ -603,7 +604,8 @@ class Learner:
         :data:`SEARCH_STARTS`); a non-finite objective at the start is a numerical fact about that point, so
         the search starts once more from a fresh initial policy, and keeps the current one if that fails too.
         With several starts (``settings.starts.n > 1``) the searches of :mod:`~pilco_casadi.learning.multistart`
-        run instead, start 0 being the start of the one search."""
+        run instead, start 0 being the start of the one search; so do they on a stall with ``stall.mode =
+        "compete"``, the current policy being one more start."""
         def fun(th: np.ndarray) -> tuple[float, np.ndarray]:
             return problem.objective(th, b)
 
@@ -613,12 +615,16 @@ class Learner:
 
         start, kind = self.theta, "previous"
         stall = _stall(self.records, self.settings)
+        compete = bool(stall) and self.settings.stall.mode == "compete" and constraints is None
         if stall:
             start, kind = _initial_policy(self.scenario, self.rng), "stall"
-            self.say(f"  stall: {stall}; the policy search starts from a fresh initial policy")
-        if self.settings.starts.n > 1:
+            self.say(f"  stall: {stall}; the policy search starts from a fresh initial policy"
+                     + (", and from the current one: the lower objective is executed" if compete else ""))
+        if self.settings.starts.n > 1 or compete:
             starts = _multistart.draw_starts(self.theta, _multistart.Start(kind, start), self.settings.starts,
                                              self.rng, lambda rng: _initial_policy(self.scenario, rng))
+            if compete:  # the current policy as the last start (nothing more is drawn)
+                starts.append(_multistart.Start("previous", np.array(self.theta, dtype=float)))
             multi = _multistart.search_from_starts(problem, b, starts, self.settings.search, self.settings.compile,
                                                    self.settings.client, self.theta)
             self.say(f"  policy search, {len(starts)} starts in {multi.wall_s:.1f} s: {multi.message}")

@@ -15,7 +15,9 @@ How the starts are drawn (so a run stays deterministic and resumable bit for bit
     before any search runs, so what a search finds, where it runs and in which order the searches end change
     nothing that is drawn; the run's Generator advances by exactly one draw per learned trial, and the
     checkpoint after the trial holds its state, so a resumed run draws the same starts. ``n = 1`` draws
-    nothing more and is the learner as it was, bit for bit.
+    nothing more and is the learner as it was, bit for bit. A stall with ``StallSettings.mode = "compete"``
+    adds the current policy as a last start (``"previous"``), drawing nothing for it; when it wins, the trial's
+    ``search_start`` is ``"previous"``, not ``"stall"``.
 
 Where the searches run
     Each search is one job (:class:`StartJob`: the start, the objective's structure and fixed inputs as
@@ -223,8 +225,8 @@ def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start],
                                 f"skipped, the current policy is kept: the objective was not finite at any of the "
                                 f"{len(starts)} starts ({outcomes[0].message})", outcomes)
     o, kind = outcomes[win], starts[win].kind
-    if starts[0].kind == "stall":
-        kind = "stall"  # the trial's search was a restart on a stall, whichever start won
+    if starts[0].kind == "stall" and kind != "previous":
+        kind = "stall"  # the trial's search was a restart on a stall, whichever new start won
     assert o.theta is not None and o.value is not None and o.initial_value is not None
     message = (f"start {win} of {len(starts)} ({starts[win].kind}) won: J {o.initial_value:.3f} -> {o.value:.3f} "
                f"in {o.n_iter} iterations: {o.message}; starts ended at {values}")

@@ -74,10 +74,18 @@ class StallSettings:
         data no longer change its model; a new start gives the search another local optimum, and the plant
         other data.
     tolerance : span of predicted cost that counts as a stall (units of the cost)
+    mode : what the search after a stall does: ``"restart"`` (the default) searches from the fresh initial policy
+        alone and executes what it finds; ``"compete"`` searches from the fresh initial policy and from the
+        current one, in parallel as the searches of :class:`StartSettings` do, and executes the one that ends at
+        the lower objective, so a restart never executes a policy predicted worse than going on would. When the
+        current policy wins, the trial's ``search_start`` is ``"previous"`` and the stall stands: the next
+        search competes again. Under enforced state constraints a stall restarts (the constrained search has one
+        start).
     """
 
     trials: int = 0
     tolerance: float = 0.5
+    mode: str = "restart"
 
     def __post_init__(self) -> None:
         if not _is_int(self.trials) or self.trials < 0 or self.trials == 1:
@@ -85,7 +93,13 @@ class StallSettings:
                 f"stall.trials: expected 0 (never restart) or an integer >= 2, got {self.trials!r}")
         if not _is_real(self.tolerance) or not (math.isfinite(self.tolerance) and self.tolerance >= 0):
             raise InvalidArgumentError(f"stall.tolerance: expected a finite number >= 0, got {self.tolerance!r}")
+        if self.mode not in STALL_MODES:
+            raise InvalidArgumentError(f"stall.mode: expected one of {list(STALL_MODES)}, got {self.mode!r}")
         self.trials, self.tolerance = int(self.trials), float(self.tolerance)
+
+
+STALL_MODES = ("restart", "compete")
+"""What the policy search after a stall does (:attr:`StallSettings.mode`)."""
 
 
 @dataclass

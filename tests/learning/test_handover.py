@@ -207,7 +207,7 @@ def test_a_run_with_the_hand_over_executes_saves_and_keeps_the_hybrid(tmp_path):
 
 
 def test_the_commands_hand_over_and_restart_a_stuck_search_by_default_except_under_gp_mpc(tmp_path):
-    from pilco_casadi.cli import HANDOVER, STALL_TRIALS, _learn_settings, build_parser, learn_defaults
+    from pilco_casadi.cli import HANDOVER, STALL_MODE, STALL_TRIALS, _learn_settings, build_parser, learn_defaults
     from pilco_casadi.sweep import parse_settings
     from pilco_casadi.sweep.spec import apply_setting
 
@@ -216,6 +216,8 @@ def test_the_commands_hand_over_and_restart_a_stuck_search_by_default_except_und
 
     default = settings()
     assert (default.handover.mode, default.stall.trials) == (HANDOVER, STALL_TRIALS) == ("lqr", 3)
+    assert default.stall.mode == STALL_MODE == "compete"
+    assert settings("--stall-mode", "restart").stall.mode == "restart"
     paper = settings("--handover", "off", "--stall-trials", "0")
     assert (paper.handover.mode, paper.stall.trials) == ("off", 0)
     assert settings("--controller", "mpc").handover.mode == "off"  # GP-MPC has no searched policy

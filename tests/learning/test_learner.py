@@ -140,9 +140,35 @@ def test_a_stalled_run_restarts_its_policy_search_from_a_fresh_initial_policy(tm
     # the same run up to the restart, another policy after it
     np.testing.assert_array_equal(result.trajectories[2].states, plain.trajectories[2].states)
     assert not np.array_equal(result.theta, plain.theta)
-    for bad in (dict(trials=1), dict(trials=-2), dict(tolerance=-1.0), dict(tolerance=np.nan)):
+    for bad in (dict(trials=1), dict(trials=-2), dict(tolerance=-1.0), dict(tolerance=np.nan), dict(mode="fresh")):
         with pytest.raises(ValueError, match=f"stall.{next(iter(bad))}"):
             StallSettings(**bad)
+
+
+def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_current_policy(tmp_path):
+    sc = get_scenario("pendulum").replace(centres=10, duration_s=2.0, random_trials=1)
+    search = PolicySearchSettings(max_iter=20, max_time_s=1e4)
+    restart = learn(sc, LearnSettings(seed=7, trials=3, search=search, stall=StallSettings(trials=2, tolerance=1e9)),
+                    tmp_path / "restart", log=None)
+    compete = learn(sc, LearnSettings(seed=7, trials=3, search=search,
+                                      stall=StallSettings(trials=2, tolerance=1e9, mode="compete")),
+                    tmp_path / "compete", log=None)
+    # the same run up to the stall (nothing more is drawn for the competing start)
+    for a, b in zip(restart.trajectories[:3], compete.trajectories[:3]):
+        np.testing.assert_array_equal(a.states, b.states)
+    last = compete.trials[3]
+    message = last.search_message
+    assert "0 stall" in message and "1 previous" in message  # both searches ran, and the record names them
+    won = "previous" if "(previous) won" in message else "stall"
+    assert last.search_start == won
+    # the fresh start is the restart's own start, so the executed policy is predicted at most as costly as the
+    # restart's (b = 0 here, so the objective is the predicted cost); the two searches of the fresh start run
+    # the same optimiser on the same numbers, in another process, which may round differently: 1e-9 relative
+    assert sc.b0 == 0.0
+    assert last.predicted_cost <= restart.trials[3].predicted_cost * (1 + 1e-9)
+    # the current policy's search is the one trial 3 makes without a stall rule
+    plain = learn(sc, LearnSettings(seed=7, trials=3, search=search), tmp_path / "plain", log=None)
+    assert last.predicted_cost <= plain.trials[3].predicted_cost * (1 + 1e-9)
 
 
 LINEAR_QUADRATIC_PENDULUM = """
