@@ -163,7 +163,8 @@ Algorithm 1."""
 STALL_MODE = "compete"
 """What the search after a stall does in ``pilco-casadi learn`` and ``sweep`` (``--stall-mode``, ``--set
 stall.mode=...``): ``"compete"``, a search from a fresh initial policy beside one from the current policy, the
-lower objective executed (:class:`~pilco_casadi.learning.settings.StallSettings`). A fresh restart alone threw
+current one executed only when its objective ends more than the stall tolerance (0.5) lower
+(:class:`~pilco_casadi.learning.settings.StallSettings`). A fresh restart alone threw
 away policies that were close: ``cartpole-hardware`` seed 23 went from success 0.7-0.85 back to 0.0-0.2, and a
 pendubot run from a predicted cost of 26.6 back to 36 (README)."""
 
@@ -333,7 +334,8 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    "the paper)")
     p.add_argument("--stall-mode", choices=["restart", "compete"], default=None,
                    help="after a stall, search from a fresh initial policy alone (restart) or beside the current "
-                   f"policy, executing the lower objective (compete); default {STALL_MODE}")
+                   "policy, keeping the current one only when its objective ends more than 0.5 lower (compete); "
+                   f"default {STALL_MODE}")
     p.add_argument("--no-compile", action="store_true",
                    help="evaluate the horizon on CasADi's virtual machine only, without native kernels (slower)")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")

@@ -188,15 +188,18 @@ def solve_start(job: StartJob) -> StartOutcome:
                         res.message, host, pid)
 
 
-def best_start(outcomes: Sequence[StartOutcome]) -> int | None:
+def best_start(outcomes: Sequence[StartOutcome], handicap: Sequence[float] | None = None) -> int | None:
     """Index (into ``outcomes``) of the search that ended lowest, the lowest start index among equal values;
-    None when no start could search."""
-    found = [(o.value, o.index, i) for i, o in enumerate(outcomes) if o.value is not None]
+    None when no start could search. ``handicap`` (one number per outcome, default all 0) is added to each
+    value for the comparison: a start with handicap h wins only when it ends more than h below the others."""
+    extra = [0.0] * len(outcomes) if handicap is None else [float(h) for h in handicap]
+    found = [(o.value + h, o.index, i) for i, (o, h) in enumerate(zip(outcomes, extra)) if o.value is not None]
     return min(found)[2] if found else None
 
 
 def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start], search: PolicySearchSettings,
-                       compile_settings: CompileSettings, client: Any, current: np.ndarray) -> MultiStartResult:
+                       compile_settings: CompileSettings, client: Any, current: np.ndarray,
+                       previous_handicap: float = 0.0) -> MultiStartResult:
     """Search from every start in parallel and keep the best (see the module docstring for where they run).
 
     Parameters
@@ -206,6 +209,8 @@ def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start],
     compile_settings : native-code settings for the value functions built by the jobs
     client : ``LearnSettings.client`` (None, a ``distributed.Client`` or a scheduler address)
     current : (n_theta,) the current policy, kept when no start could search
+    previous_handicap : a start of kind ``"previous"`` wins only when it ends more than this below every other
+        start (a competing stall restart: ``StallSettings.tolerance``)
 
     Returns
     -------
@@ -217,7 +222,7 @@ def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start],
     t0 = time.perf_counter()
     outcomes = sorted(_run_jobs(jobs, client), key=lambda o: o.index)
     wall = time.perf_counter() - t0
-    win = best_start(outcomes)
+    win = best_start(outcomes, [previous_handicap if st.kind == "previous" else 0.0 for st in starts])
     values = ", ".join(f"{k} {s.kind} " + ("not finite" if o.value is None else f"{o.value:.4f}")
                        for k, (s, o) in enumerate(zip(starts, outcomes)))
     if win is None:

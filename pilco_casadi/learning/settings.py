@@ -76,8 +76,9 @@ class StallSettings:
     tolerance : span of predicted cost that counts as a stall (units of the cost)
     mode : what the search after a stall does: ``"restart"`` (the default) searches from the fresh initial policy
         alone and executes what it finds; ``"compete"`` searches from the fresh initial policy and from the
-        current one, in parallel as the searches of :class:`StartSettings` do, and executes the one that ends at
-        the lower objective, so a restart never executes a policy predicted worse than going on would. When the
+        current one, in parallel as the searches of :class:`StartSettings` do, and executes the current one
+        only when its objective ends more than ``tolerance`` below the fresh one's: a restart then never throws
+        away a policy predicted clearly better, and still brings other data where the two are alike. When the
         current policy wins, the trial's ``search_start`` is ``"previous"`` and the stall stands: the next
         search competes again. Under enforced state constraints a stall restarts (the constrained search has one
         start).

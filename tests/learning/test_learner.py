@@ -165,10 +165,13 @@ def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_curr
     # restart's (b = 0 here, so the objective is the predicted cost); the two searches of the fresh start run
     # the same optimiser on the same numbers, in another process, which may round differently: 1e-9 relative
     assert sc.b0 == 0.0
-    assert last.predicted_cost <= restart.trials[3].predicted_cost * (1 + 1e-9)
-    # the current policy's search is the one trial 3 makes without a stall rule
+    fresh = restart.trials[3].predicted_cost
+    assert last.predicted_cost <= fresh * (1 + 1e-9)
+    # the current policy's search is the one trial 3 makes without a stall rule; it is executed only when it
+    # ends more than the tolerance (1e9 here, so never) below the fresh one
     plain = learn(sc, LearnSettings(seed=7, trials=3, search=search), tmp_path / "plain", log=None)
-    assert last.predicted_cost <= plain.trials[3].predicted_cost * (1 + 1e-9)
+    assert won == "stall" and abs(last.predicted_cost - fresh) <= 1e-9 * fresh
+    assert f"1 previous {plain.trials[3].predicted_cost:.4f}" in message
 
 
 LINEAR_QUADRATIC_PENDULUM = """

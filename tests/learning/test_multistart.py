@@ -65,6 +65,9 @@ def test_the_lowest_value_wins_and_ties_go_to_the_lowest_start():
     assert ms.best_start([outcome(0, 3.0), outcome(1, 2.0), outcome(2, 2.5)]) == 1
     assert ms.best_start([outcome(0, 2.0), outcome(1, None), outcome(2, 2.0)]) == 0
     assert ms.best_start([outcome(0, None), outcome(1, None)]) is None
+    # a handicapped start wins only when it ends more than its handicap below the others
+    assert ms.best_start([outcome(0, 3.0), outcome(1, 2.6)], [0.0, 0.5]) == 0
+    assert ms.best_start([outcome(0, 3.0), outcome(1, 2.4)], [0.0, 0.5]) == 1
 
 
 @pytest.mark.parametrize("changes, match", [(dict(n=0), "starts.n"), (dict(n=2.0), "starts.n"),
