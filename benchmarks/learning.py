@@ -98,12 +98,19 @@ PAPER_DEFAULTS = {"optimizer": "lbfgs", "max_iter": 150, "max_search_time": 600.
 """The values of the options that ``--defaults paper`` always passes (those of the runs before the sweep)."""
 
 
-def setting_of(args: argparse.Namespace) -> Setting:
-    """The sweep's setting of the options: for ``--defaults paper`` the settings of the benchmark runs before the
-    sweep existed; for ``--defaults learn`` only the options given, on top of those of ``pilco-casadi learn``."""
+def options_of(args: argparse.Namespace) -> dict:
+    """The search and stall options in force: those given, and for ``--defaults paper`` the paper's for the rest
+    (None: the learn command's)."""
     options = {k: getattr(args, k) for k in PAPER_DEFAULTS}
     if args.defaults == "paper":
         options = {k: PAPER_DEFAULTS[k] if v is None else v for k, v in options.items()}
+    return options
+
+
+def setting_of(args: argparse.Namespace) -> Setting:
+    """The sweep's setting of the options: for ``--defaults paper`` the settings of the benchmark runs before the
+    sweep existed; for ``--defaults learn`` only the options given, on top of those of ``pilco-casadi learn``."""
+    options = options_of(args)
     changes: list[tuple[str, object]] = []
     for key, option in (("search.method", "optimizer"), ("search.max_iter", "max_iter"),
                         ("search.max_time_s", "max_search_time")):
@@ -210,8 +217,7 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
     solved = [r for r in runs if r["solved"]]
     return {
         "defaults": args.defaults, "changes": dict(spec.settings[0].changes),
-        "settings": {k: getattr(args, k) for k in ("trials", "centres", "b0", "optimizer", "max_iter",
-                                                   "max_search_time", "stall_trials")},
+        "settings": {**{k: getattr(args, k) for k in ("trials", "centres", "b0")}, **options_of(args)},
         "targets": targets_of(spec.scenarios[0], runs),
         "workers": result.workers, "cluster": result.cluster, "sweep": str(spec.out / "sweep.json"),
         "reused_seeds": [r["seed"] for r in runs if r["reused"]],

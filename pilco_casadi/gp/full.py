@@ -747,7 +747,7 @@ class GPModel:
             for one input (the variance from the stored inverse ``iK_``, clipped at 0).
         """
         self._check_fitted()
-        n, D = self.X_.shape
+        D = self.X_.shape[1]
         E = self.Y_.shape[1]
         x = casadi.MX.sym("x", D, 1)
         means = []
@@ -755,7 +755,7 @@ class GPModel:
         for a in range(E):
             theta = self.log_hyp_[a]
             alpha2 = float(np.exp(2.0 * theta[D]))
-            k = se_kernel_column(x, self.X_, theta[:D], theta[D])
+            k = se_kernel_column(x, self.X_, theta[:D], alpha2)
             means.append(casadi.dot(casadi.DM(self.beta_[:, a]), k))
             v = casadi.fmax(alpha2 - casadi.bilin(casadi.DM(self.iK_[a]), k, k), 0.0)
             if include_noise:

@@ -62,7 +62,7 @@ def se_kernel(X1: ArrayLike, X2: ArrayLike, log_ell: ArrayLike, log_alpha: float
     return np.exp(2.0 * log_alpha - 0.5 * d2)
 
 
-def se_kernel_column(z: _Symbolic, X: np.ndarray, log_ell: np.ndarray, log_alpha: float) -> _Symbolic:
+def se_kernel_column(z: _Symbolic, X: np.ndarray, log_ell: np.ndarray, alpha2: float) -> _Symbolic:
     """The SE-ARD kernel between a symbolic input and fixed points, ``k(X, z)``, as a CasADi expression: what
     the mean ``k(X, z)^T beta`` (and the variance) of a GP at a deterministic input is built from.
 
@@ -70,7 +70,10 @@ def se_kernel_column(z: _Symbolic, X: np.ndarray, log_ell: np.ndarray, log_alpha
     ----------
     z : (D, 1) casadi.SX or casadi.MX, the input
     X : (n, D) array, the training (or inducing) inputs
-    log_ell : (D,) array of log length-scales; log_alpha : float, log signal standard deviation
+    log_ell : (D,) array of log length-scales
+    alpha2 : float, the signal variance ``alpha^2 = exp(2 log alpha)``, computed by the caller (so that each
+        caller keeps the exponential its results were made with: NumPy's and ``math.exp`` differ in the last
+        bit for some arguments)
 
     Returns
     -------
@@ -78,7 +81,7 @@ def se_kernel_column(z: _Symbolic, X: np.ndarray, log_ell: np.ndarray, log_alpha
     """
     inv_ell = np.exp(-np.asarray(log_ell, dtype=float))
     diff = casadi.DM(np.asarray(X, dtype=float) * inv_ell) - casadi.repmat((z * casadi.DM(inv_ell)).T, X.shape[0], 1)
-    return float(np.exp(2.0 * log_alpha)) * casadi.exp(-0.5 * casadi.sum2(diff**2))
+    return float(alpha2) * casadi.exp(-0.5 * casadi.sum2(diff**2))
 
 
 def cholesky_jitter(

@@ -148,7 +148,7 @@ def _mean_step(scenario: Scenario, gp: Any) -> ca.Function:
     z = ca.vertcat(xa[list(scenario.gp_inputs)], u)
     if z.shape[0] != D:
         raise InvalidArgumentError(f"gp: expected a model of {z.shape[0]} inputs for {scenario.name}, got {D}")
-    means = [ca.dot(ca.DM(beta[:, a]), se_kernel_column(z, X, log_hyp[a, :D], log_hyp[a, D]))
+    means = [ca.dot(ca.DM(beta[:, a]), se_kernel_column(z, X, log_hyp[a, :D], math.exp(2.0 * log_hyp[a, D])))
              for a in range(scenario.Dx)]
     return ca.Function("mean_step", [x, u], [x + ca.vertcat(*means)], ["x", "u"], ["x_next"])
 

@@ -619,7 +619,7 @@ class Learner:
         if stall:
             start, kind = _initial_policy(self.scenario, self.rng), "stall"
             self.say(f"  stall: {stall}; the policy search starts from a fresh initial policy"
-                     + (", and from the current one, executed only if its objective ends more than "
+                     + (", and from the current one, kept only if its objective ends more than "
                         f"{self.settings.stall.tolerance:g} lower" if compete else ""))
         if self.settings.starts.n > 1 or compete:
             starts = _multistart.draw_starts(self.theta, _multistart.Start(kind, start), self.settings.starts,
@@ -628,7 +628,7 @@ class Learner:
                 starts.append(_multistart.Start("previous", np.array(self.theta, dtype=float)))
             multi = _multistart.search_from_starts(problem, b, starts, self.settings.search, self.settings.compile,
                                                    self.settings.client, self.theta,
-                                                   self.settings.stall.tolerance if compete else 0.0)
+                                                   self.settings.stall.tolerance if compete else None)
             self.say(f"  policy search, {len(starts)} starts in {multi.wall_s:.1f} s: {multi.message}")
             return _Search(multi.theta, multi.kind, multi.wall_s, multi.iterations, multi.message)
         try:

@@ -197,9 +197,41 @@ def best_start(outcomes: Sequence[StartOutcome], handicap: Sequence[float] | Non
     return min(found)[2] if found else None
 
 
+_CURRENT_KINDS = ("previous", "perturbed")
+"""The starts at or near the current policy: in a competing stall restart they must beat the fresh ones."""
+
+
+def _winner(starts: Sequence[Start], outcomes: Sequence[StartOutcome],
+           keep_current: float | None = None) -> tuple[int | None, str]:
+    """The winning start of a multi-start search and the trial's ``search_start``.
+
+    Parameters
+    ----------
+    starts, outcomes : the starts and their outcomes, in start order
+    keep_current : None for the plain rule: the lowest objective wins, and after a stall (start 0 of kind
+        ``"stall"``) the trial's kind is ``"stall"`` whichever start won. A number for a competing stall
+        restart: a start at or near the current policy (:data:`_CURRENT_KINDS`) wins only when it ends more than
+        ``keep_current`` below every fresh start, and when it wins the trial's kind is its own (the stall was
+        not left)
+
+    Returns
+    -------
+    (index of the winner or None when no start could search, the trial's kind)
+    """
+    handicap = [0.0] * len(starts) if keep_current is None else [
+        float(keep_current) if st.kind in _CURRENT_KINDS else 0.0 for st in starts]
+    win = best_start(outcomes, handicap)
+    if win is None:
+        return None, "kept"
+    kind = starts[win].kind
+    if starts[0].kind == "stall" and (keep_current is None or kind not in _CURRENT_KINDS):
+        kind = "stall"  # the trial's search was a restart on a stall
+    return win, kind
+
+
 def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start], search: PolicySearchSettings,
                        compile_settings: CompileSettings, client: Any, current: np.ndarray,
-                       previous_handicap: float = 0.0) -> MultiStartResult:
+                       keep_current: float | None = None) -> MultiStartResult:
     """Search from every start in parallel and keep the best (see the module docstring for where they run).
 
     Parameters
@@ -209,8 +241,7 @@ def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start],
     compile_settings : native-code settings for the value functions built by the jobs
     client : ``LearnSettings.client`` (None, a ``distributed.Client`` or a scheduler address)
     current : (n_theta,) the current policy, kept when no start could search
-    previous_handicap : a start of kind ``"previous"`` wins only when it ends more than this below every other
-        start (a competing stall restart: ``StallSettings.tolerance``)
+    keep_current : for a competing stall restart (``StallSettings.tolerance``; see :func:`_winner`), else None
 
     Returns
     -------
@@ -222,16 +253,14 @@ def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start],
     t0 = time.perf_counter()
     outcomes = sorted(_run_jobs(jobs, client), key=lambda o: o.index)
     wall = time.perf_counter() - t0
-    win = best_start(outcomes, [previous_handicap if st.kind == "previous" else 0.0 for st in starts])
+    win, kind = _winner(starts, outcomes, keep_current)
     values = ", ".join(f"{k} {s.kind} " + ("not finite" if o.value is None else f"{o.value:.4f}")
                        for k, (s, o) in enumerate(zip(starts, outcomes)))
     if win is None:
         return MultiStartResult(np.asarray(current, dtype=float), "kept", None, wall, 0,
                                 f"skipped, the current policy is kept: the objective was not finite at any of the "
                                 f"{len(starts)} starts ({outcomes[0].message})", outcomes)
-    o, kind = outcomes[win], starts[win].kind
-    if starts[0].kind == "stall" and kind != "previous":
-        kind = "stall"  # the trial's search was a restart on a stall, whichever new start won
+    o = outcomes[win]
     assert o.theta is not None and o.value is not None and o.initial_value is not None
     message = (f"start {win} of {len(starts)} ({starts[win].kind}) won: J {o.initial_value:.3f} -> {o.value:.3f} "
                f"in {o.n_iter} iterations: {o.message}; starts ended at {values}")

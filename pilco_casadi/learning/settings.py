@@ -77,11 +77,13 @@ class StallSettings:
     mode : what the search after a stall does: ``"restart"`` (the default) searches from the fresh initial policy
         alone and executes what it finds; ``"compete"`` searches from the fresh initial policy and from the
         current one, in parallel as the searches of :class:`StartSettings` do, and executes the current one
-        only when its objective ends more than ``tolerance`` below the fresh one's: a restart then never throws
-        away a policy predicted clearly better, and still brings other data where the two are alike. When the
-        current policy wins, the trial's ``search_start`` is ``"previous"`` and the stall stands: the next
-        search competes again. Under enforced state constraints a stall restarts (the constrained search has one
-        start).
+        only when its objective (eq. 5: the predicted cost with the exploration term) ends more than
+        ``tolerance`` below the fresh one's: a restart then never throws away a policy predicted clearly
+        better, and still brings other data where the two are alike. With ``starts.n > 1`` the perturbed
+        copies of the current policy count as the current one. When the current policy wins, the trial's
+        ``search_start`` is ``"previous"`` (or ``"perturbed"``), so the trials before it still count: the next
+        search competes again if the predicted costs still span at most ``tolerance``. Under enforced state
+        constraints a stall restarts (the constrained search has one start).
     """
 
     trials: int = 0

@@ -102,7 +102,10 @@ def test_the_constraint_problem_of_a_model_evaluates_the_chance_function():
     cp = constraint_problem(cons, ["x", "dx", "theta", "dtheta"], st, fixed)
     assert cp.size == 2 * st.T and cp.owner == [0, 0]
     g, jac = cp.jacobian(theta)
-    np.testing.assert_array_equal(cp.values(theta), g)
+    # the two Functions run different variants of the native pair kernel (value only, value with derivatives),
+    # compiled with -O3 -march=native -ffast-math, each within 1e-12 relative of the MX graph
+    # (compiled._PAIR_FLAGS): bit-equal on some machines, one rounding apart on others (this one)
+    np.testing.assert_allclose(cp.values(theta), g, rtol=2e-12, atol=0)
     ref = chance.chance_constraint_function(st, ((0, -1), (0, 1)))(
         theta=theta, **fixed, bound=[-0.5, 0.5], kappa=[cons[0].kappa] * 2)
     np.testing.assert_allclose(g, np.asarray(ref["g"]).ravel(), rtol=1e-9)

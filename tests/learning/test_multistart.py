@@ -70,6 +70,24 @@ def test_the_lowest_value_wins_and_ties_go_to_the_lowest_start():
     assert ms.best_start([outcome(0, 3.0), outcome(1, 2.4)], [0.0, 0.5]) == 1
 
 
+def test_after_a_stall_the_trial_is_a_restart_unless_a_competing_current_policy_wins():
+    def outcome(index, value):
+        return ms.StartOutcome(index, np.zeros(2), value, 1.0, 3, 4, 0.1, "ok")
+
+    th = np.zeros(2)
+    stall = [ms.Start("stall", th), ms.Start("fresh", th), ms.Start("perturbed", th)]
+    ends = [outcome(0, 3.0), outcome(1, 2.9), outcome(2, 2.6)]
+    # the plain rule (restart, or several starts without a stall): the lowest wins; after a stall the trial is one
+    assert ms._winner(stall, ends) == (2, "stall")
+    assert ms._winner([ms.Start("previous", th), *stall[1:]], ends) == (2, "perturbed")
+    # competing: the current policy and its perturbed copies must end more than the margin below every fresh start
+    competing = [*stall, ms.Start("previous", th)]
+    assert ms._winner(competing, [*ends, outcome(3, 2.5)], 0.5) == (1, "stall")  # 2.5 and 2.6 are not < 2.9 - 0.5
+    assert ms._winner(competing, [*ends, outcome(3, 2.3)], 0.5) == (3, "previous")  # the stall is not left
+    assert ms._winner(competing[:2] + competing[3:], [ends[0], ends[1], outcome(2, 2.3)], 0.0) == (2, "previous")
+    assert ms._winner(competing, [outcome(k, None) for k in range(4)], 0.5) == (None, "kept")
+
+
 @pytest.mark.parametrize("changes, match", [(dict(n=0), "starts.n"), (dict(n=2.0), "starts.n"),
                                             (dict(perturbation=0.0), "starts.perturbation"),
                                             (dict(perturbation=float("nan")), "starts.perturbation")])
