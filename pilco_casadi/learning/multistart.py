@@ -310,8 +310,14 @@ def _connect(address: str) -> Any:
 
 
 def _run_on_dask(client: Any, jobs: list[StartJob], in_worker: bool) -> list[StartOutcome]:
-    futures = [client.submit(solve_start, job, pure=False, key=f"pilco-start-{os.getpid()}-{time.time_ns()}-{k}")
-               for k, job in enumerate(jobs)]
+    # The searches may go to any worker, but they name the workers there are: a task with worker restrictions is
+    # never "root-ish" to the scheduler, so it is never held in the scheduler's queue. Unrestricted, more searches
+    # than twice the cluster's threads would be queued until a worker has a free slot, and inside a sweep the runs
+    # waiting for a worker count as that worker's tasks: the searches of the running run would wait for ever.
+    workers = list(client.scheduler_info(n_workers=-1)["workers"])
+    where = dict(workers=workers, allow_other_workers=True) if workers else {}
+    futures = [client.submit(solve_start, job, pure=False, key=f"pilco-start-{os.getpid()}-{time.time_ns()}-{k}",
+                             **where) for k, job in enumerate(jobs)]
     if not in_worker:
         return list(client.gather(futures))
     from distributed import rejoin, secede

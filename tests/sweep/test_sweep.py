@@ -153,6 +153,21 @@ def test_a_sweep_on_two_workers_equals_the_runs_made_one_by_one(scenario_file, a
 
 
 @pytest.mark.slow
+def test_several_starts_inside_a_sweep_run_while_other_runs_wait_for_its_worker(scenario_file, tmp_path):
+    # one worker thread, three runs waiting for it, and trials of three searches: more searches than twice the
+    # cluster's threads, which the scheduler would queue behind the waiting runs for ever
+    out = tmp_path / "sweep"
+    proc = _cli("sweep", str(scenario_file), "--seeds", "0-3", "--workers", "1", "--out", str(out),
+                "--set", "search.max_iter=20", "--set", "trials=1", "--set", "starts.n=3", "--rollouts", "1",
+                timeout=90)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = _rows(out)
+    assert len(rows) == 4 and all(r["status"] == "done" for r in rows.values())
+    for run in rows:
+        assert "policy search, 3 starts in" in (out / run / "log.txt").read_text()
+
+
+@pytest.mark.slow
 def test_a_worker_killed_in_the_middle_of_a_run_resumes_it_from_its_checkpoint(scenario_file, alone, tmp_path):
     out = tmp_path / "sweep"
     proc = subprocess.Popen([sys.executable, "-m", "pilco_casadi.cli", "sweep", str(scenario_file), "--seeds", "0-1",
