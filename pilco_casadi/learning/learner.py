@@ -451,7 +451,9 @@ class Learner:
         sc = self.scenario
         self.say(f"[{sc.name}] {sc.random_trials} random trial(s), then {self.n_learned} learned; "
                  f"dt = {sc.dt} s, T = {sc.steps} steps, {sc.policy} policy"
-                 + (f" ({sc.centres} centres)" if sc.policy == "rbf" else "") + f", seed {self.settings.seed}")
+                 + (f" ({sc.centres} centres)" if sc.policy == "rbf" else "") + f", seed {self.settings.seed}"
+                 + (f"; the policy search predicts from N(mu0, {sc.start_spread:g} S0)" if sc.start_spread != 1.0
+                    else ""))
         try:
             while not self.done:
                 if len(self.records) < sc.random_trials:

@@ -25,9 +25,9 @@ Example TOML file (a pendulum FMU of one's own)::
     # kind = "quadratic"             # c = (xa - target)^T W (xa - target) instead of the saturating cost
 
 Further optional keys: ``policy = "linear"`` (default ``"rbf"``), ``centres``, ``random_trials``, ``trials``,
-``b0``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s`` (the fields of
-:class:`Scenario`), and chance constraints on states as ``[[constraints]]`` tables (format in
-:mod:`pilco_casadi.learning.constraints`)::
+``b0``, ``start_spread``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``,
+``solved_window_s`` (the fields of :class:`Scenario`), and chance constraints on states as ``[[constraints]]``
+tables (format in :mod:`pilco_casadi.learning.constraints`)::
 
     [[constraints]]
     state = "x"
@@ -213,6 +213,10 @@ class Scenario:
     cost_kind : the cost kind, ``"saturating"`` (eq. 4, default) or ``"quadratic"``
         (``c = (xa - target)^T W (xa - target)``), with ``cost_target`` and ``cost_W``
     b0 : exploration weight of the first learned trial (eq. 5), scheduled linearly to 0
+    start_spread : k, the policy search predicts from N(mu0, k S0) while the trials and their evaluations start
+        from N(mu0, S0): 1 (the default) is the paper's objective; k > 1 asks the policy to succeed from a wider
+        set of start states than it meets, a margin of robustness (the trials' predicted costs are then those of
+        the wider start)
     noise_std : standard deviation of the measurement noise on recorded states
     solved_cost : a trial is solved when the immediate cost stays below this for the last ``solved_window_s``
     solved_window_s : see ``solved_cost``
@@ -241,6 +245,7 @@ class Scenario:
     trials: int = 15
     centres: int = 50
     b0: float = 0.0
+    start_spread: float = 1.0
     noise_std: float = 0.01
     solved_cost: float = SOLVED_COST
     solved_window_s: float = SOLVED_WINDOW_S
@@ -280,6 +285,7 @@ class Scenario:
             raise InvalidArgumentError(
                 "random_trials: expected at least one trial in all, got random_trials = trials = 0")
         self.b0 = as_finite_float("b0", self.b0)
+        self.start_spread = as_positive_float("start_spread", self.start_spread)
         self.noise_std = _at_least_zero("noise_std", self.noise_std, "standard deviation")
         self.solved_cost = as_positive_float("solved_cost", self.solved_cost)
         self.solved_window_s = _at_least_zero("solved_window_s", self.solved_window_s, "number of seconds")

@@ -248,6 +248,8 @@ def _pendulum(**changes):
     "changes, key",
     [
         (dict(b0=math.nan), "b0"), (dict(b0=math.inf), "b0"), (dict(b0=True), "b0"), (dict(b0="0.1"), "b0"),
+        (dict(start_spread=0.0), "start_spread"), (dict(start_spread=-2.0), "start_spread"),
+        (dict(start_spread=math.inf), "start_spread"), (dict(start_spread=True), "start_spread"),
         (dict(solved_cost=math.nan), "solved_cost"), (dict(solved_cost=0.0), "solved_cost"),
         (dict(solved_window_s=math.nan), "solved_window_s"), (dict(solved_window_s=-1.0), "solved_window_s"),
         (dict(dt=True), "dt"), (dict(dt="0.1"), "dt"), (dict(dt=1e-9), "dt"),
@@ -293,16 +295,24 @@ def test_too_many_steps_are_refused_before_anything_is_allocated():
 def test_numpy_numbers_are_accepted_and_stored_as_plain_json_values():
     sc = _pendulum(dt=np.float32(0.1), duration_s=np.int64(4), trials=np.int64(3), centres=np.int32(7),
                    b0=np.float64(-0.1), noise_std=np.float32(0.02), angles=np.array([0]), mu0=np.zeros(2, np.float32),
-                   parameters={"m": np.float32(1.0)})
+                   parameters={"m": np.float32(1.0)}, start_spread=np.int64(2))
     back = Scenario.from_dict(json.loads(json.dumps(sc.to_dict())))
     assert (back.trials, back.centres, back.steps) == (3, 7, 40) and isinstance(back.trials, int)
     assert back.parameters == {"m": 1.0} and back.b0 == -0.1
+    assert back.start_spread == 2.0 and type(back.start_spread) is float
+
+
+def test_a_scenario_stored_before_the_start_spread_predicts_from_its_own_start_distribution():
+    stored = _pendulum().to_dict()
+    del stored["start_spread"]
+    assert Scenario.from_dict(stored).start_spread == 1.0
 
 
 @pytest.mark.parametrize(
     "edit, key",
     [
         (lambda t: t.replace("[cost]", "b0 = nan\n[cost]"), "b0"),
+        (lambda t: t.replace("[cost]", "start_spread = 0\n[cost]"), "start_spread"),
         (lambda t: t.replace("[cost]", "solved_cost = nan\n[cost]"), "solved_cost"),
         (lambda t: t.replace("dt = 0.1", "dt = true"), "dt"),
         (lambda t: t.replace("dt = 0.1", 'dt = "0.1"'), "dt"),
