@@ -2,9 +2,11 @@
 
 Two sets of settings (``--defaults``): ``learn``, those of ``pilco-casadi learn SCENARIO --stop-when-solved``
 (every learned policy judged over 20 fresh rollouts, the run stopped at its first robust one, the LQR hand-over,
-restarts after 3 stuck trials: :func:`pilco_casadi.cli.learn_defaults`), the default, and ``paper``, the paper's
-Algorithm 1 (the policies judged after the run, stopped at the first solved trial). ``--set KEY=VALUE`` changes a
-setting as in ``pilco-casadi sweep`` (``--set starts.n=2``); give such runs a ``--tag``.
+restarts after 3 stuck trials: :func:`pilco_casadi.cli.learn_defaults`; the scenario's own search settings, such as
+the cart-pole's wider start of the search, ``start_spread``), the default, and ``paper``, the paper's Algorithm 1
+(the policies judged after the run, stopped at the first solved trial, the search predicting from the scenario's
+S0 itself). ``--set KEY=VALUE`` changes a setting as in ``pilco-casadi sweep`` (``--set starts.n=2``); give such
+runs a ``--tag``.
 
 For every scenario and seed: solved or not, experience to solve and to robust success (s of plant interaction up
 to the first solved trial, and up to the first learned trial whose policy solves at least 90 % of 20 fresh
@@ -122,6 +124,8 @@ def setting_of(args: argparse.Namespace) -> Setting:
     for key, value in (("trials", args.trials), ("centres", args.centres), ("b0", args.b0)):
         if value is not None:
             changes.append((key, value))
+    if args.defaults == "paper":  # the paper's objective: the prediction starts from p(x0) itself
+        changes.append(("start_spread", 1.0))
     if args.set:
         given = parse_settings(list(args.set))
         if len(given) != 1:

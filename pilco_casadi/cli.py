@@ -138,9 +138,9 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_build_fmus)
 
 
-_LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "optimizer", "max_iter", "max_search_time",
-                      "stop_when_solved", "on_plant_failure", "stall_trials", "stall_mode", "no_compile", "evaluate",
-                      "starts", "constraints", "controller", "mpc_horizon", "handover")
+_LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "start_spread", "optimizer", "max_iter",
+                      "max_search_time", "stop_when_solved", "on_plant_failure", "stall_trials", "stall_mode",
+                      "no_compile", "evaluate", "starts", "constraints", "controller", "mpc_horizon", "handover")
 
 
 EVALUATE_ROLLOUTS = 20
@@ -205,6 +205,8 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         changes["random_trials"] = args.random_trials
     if args.centres is not None:
         changes["centres"] = args.centres
+    if args.start_spread is not None:
+        changes["start_spread"] = args.start_spread
     if changes:
         scenario = scenario.replace(**changes)
     search = PolicySearchSettings(
@@ -294,6 +296,9 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=int, default=None, help="number of learned trials (default: the scenario's)")
     p.add_argument("--random-trials", type=int, default=None, help="number of initial random trials")
     p.add_argument("--centres", type=int, default=None, help="number of RBF centres of the policy")
+    p.add_argument("--start-spread", type=float, default=None, metavar="K",
+                   help="the policy search predicts from N(mu0, K S0), a wider start than the trials' for K > 1 "
+                   "(default: the scenario's; 2 for the built-in cart-pole, 1 elsewhere and in the paper)")
     p.add_argument("--out", default=None, help="output folder (default runs/<scenario>-seed<S>)")
     p.add_argument("--resume", default=None, metavar="DIR",
                    help="continue the run whose checkpoint.json is in DIR (a fresh run when DIR holds no run files)")

@@ -176,3 +176,15 @@ def test_a_toml_syntax_error_is_one_line_naming_the_file(tmp_path, capsys):
     assert main(["learn", str(bad), "--out", str(tmp_path / "run")]) == 2
     assert f"{bad}: not a valid TOML file" in one_line(capsys.readouterr().err, "pilco-casadi learn: ")
     assert not (tmp_path / "run").exists()
+
+
+def test_the_learn_command_takes_the_scenarios_start_spread_unless_told_otherwise():
+    from pilco_casadi.cli import _learn_settings, build_parser
+
+    def scenario(*args):
+        return _learn_settings(build_parser().parse_args(["learn", *args]))[0]
+
+    assert (scenario("cartpole").start_spread, scenario("pendulum").start_spread) == (2.0, 1.0)
+    assert scenario("cartpole", "--start-spread", "1").start_spread == 1.0
+    with pytest.raises(ValueError, match="start_spread"):
+        scenario("pendulum", "--start-spread", "0")

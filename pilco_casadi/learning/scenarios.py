@@ -435,6 +435,11 @@ def _tip_cost(model: str, state: list[str], angles: list[int], width: float,
     return target, _cost.tip_distance_W(tip.Cm, width, tip.dim, tip.index)
 
 
+#: The cart-pole's policy search predicts from N(mu0, 2 S0): its policies then succeed from more of the start states
+#: they meet (benchmarks/learning.py, the README's figures; the paper's objective is start_spread = 1).
+CARTPOLE_START_SPREAD = 2.0
+
+
 def _cartpole() -> Scenario:
     # augmented state [x, dx, theta, dtheta, sin theta, cos theta]: the tip depends on (x, sin, cos)
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
@@ -442,7 +447,7 @@ def _cartpole() -> Scenario:
     return Scenario(
         name="cartpole", fmu="cartpole", state=state, action=["u"], angles=angles,
         dt=0.1, duration_s=4.0, mu0=np.zeros(4), S0=np.full(4, 0.1**2), u_max=np.array([10.0]),
-        cost_target=target, cost_W=W,
+        cost_target=target, cost_W=W, start_spread=CARTPOLE_START_SPREAD,
         gp_inputs=[0, 1, 3, 4, 5], policy_inputs=[0, 1, 3, 4, 5], random_trials=1, trials=15, centres=50,
     )
 
@@ -472,7 +477,8 @@ def _cartpole_hardware() -> Scenario:
       model's uniform rod.
 
     The start distribution and the RBF policy are those of the simulated cart-pole (S0 = 0.1^2 I, 50 centres);
-    N = 15 learned trials, as there.
+    N = 15 learned trials, as there. Unlike there, the policy search predicts from S0 itself: from 2 S0 or 4 S0,
+    with this cost width, no seed of those measured was solved in 15 trials (the README's figures).
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
@@ -487,7 +493,8 @@ def _cartpole_hardware() -> Scenario:
 def _cartpole_track() -> Scenario:
     # the cart-pole on a track of +-TRACK_HALF_LENGTH_M: the cart held within it with probability >= 0.95 at
     # every predicted step (the unconstrained cart-pole's policies leave it; benchmarks/track.py measures how far)
-    return _cartpole().replace(name="cartpole-track", constraints=[
+    # the policy search predicts from S0 itself, as in the measurements of benchmarks/track.py
+    return _cartpole().replace(name="cartpole-track", start_spread=1.0, constraints=[
         StateConstraint("x", -TRACK_HALF_LENGTH_M, TRACK_HALF_LENGTH_M, delta=0.05)])
 
 

@@ -20,11 +20,12 @@ from pilco_casadi.moments import chance
 from tests.learning.test_scenarios import TOML
 
 
-def test_cartpole_track_is_the_cartpole_with_its_cart_held_on_the_track():
+def test_cartpole_track_is_the_cartpole_with_its_cart_held_on_the_track_searched_from_s0_itself():
     track, free = get_scenario("cartpole-track"), get_scenario("cartpole")
     assert track.constraints == [StateConstraint("x", -TRACK_HALF_LENGTH_M, TRACK_HALF_LENGTH_M, 0.05)]
     d, f = track.to_dict(), free.to_dict()
-    assert {k for k in d if d[k] != f[k]} == {"name", "constraints"}
+    assert {k for k in d if d[k] != f[k]} == {"name", "constraints", "start_spread"}
+    assert (track.start_spread, free.start_spread) == (1.0, 2.0)
     assert free.constraints == []
 
 

@@ -23,6 +23,9 @@ def test_builtin_scenarios_carry_the_paper_settings():
     assert (pe.steps, pe.u_max.tolist()) == (40, [2.5])
     # GP input sizes of the paper: cart-pole 5 state features + 1 action, pendubot 6 + 1
     assert len(cp.gp_inputs) + cp.U == 6 and len(pb.gp_inputs) + pb.U == 7
+    # the paper's objective everywhere but the cart-pole's search, which predicts from 2 S0 (a measured choice)
+    assert {name: get_scenario(name).start_spread for name in SCENARIOS} == {
+        name: 2.0 if name == "cartpole" else 1.0 for name in SCENARIOS}
 
 
 def test_the_hardware_cartpole_carries_the_papers_hardware_settings():
