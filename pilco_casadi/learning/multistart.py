@@ -218,7 +218,7 @@ def _winner(starts: Sequence[Start], outcomes: Sequence[StartOutcome],
     -------
     (index of the winner or None when no start could search, the trial's kind)
     """
-    handicap = [0.0] * len(starts) if keep_current is None else [
+    handicap = None if keep_current is None else [
         float(keep_current) if st.kind in _CURRENT_KINDS else 0.0 for st in starts]
     win = best_start(outcomes, handicap)
     if win is None:

@@ -163,9 +163,9 @@ def value_problem(scenario: Scenario, gp: Any, compile_settings: CompileSettings
     n_pad = _compiled.padded_size(data["X"].shape[0])
     data = _compiled.pad_gp_data(data, n_pad)
     structure = horizon_structure(scenario, n_pad)
-    S0 = scenario.S0 if scenario.start_spread == 1.0 else scenario.start_spread * scenario.S0
-    fixed = {k: ca.DM(v) for k, v in dict(mu0=scenario.mu0, S0=S0, u_max=scenario.u_max,
-                                          target=scenario.cost_target, W=scenario.cost_W, **data).items()}
+    inputs = dict(mu0=scenario.mu0, S0=scenario.start_spread * scenario.S0, u_max=scenario.u_max,
+                  target=scenario.cost_target, W=scenario.cost_W, **data)
+    fixed = {k: ca.DM(v) for k, v in inputs.items()}
     evaluator = _compiled.background_value_function(structure, compile_settings or CompileSettings())
     return ValueProblem(structure, fixed, evaluator.function, evaluator)
 
