@@ -477,8 +477,9 @@ def _cartpole_hardware() -> Scenario:
       model's uniform rod.
 
     The start distribution and the RBF policy are those of the simulated cart-pole (S0 = 0.1^2 I, 50 centres);
-    N = 15 learned trials, as there. Unlike there, the policy search predicts from S0 itself: from 2 S0 or 4 S0,
-    with this cost width, no seed of those measured was solved in 15 trials (the README's figures).
+    N = 15 learned trials, as there. Unlike there, the policy search predicts from S0 itself: with this cost
+    width, no measured seed was solved from a wider start (seeds 20-22 from 4 S0 in their 15 learned trials, seed
+    20 from 2 S0 in the 14 it ran before it was stopped; the README's figures).
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
