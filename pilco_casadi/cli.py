@@ -200,13 +200,8 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         if type(exc).__name__ != "TOMLDecodeError":
             raise
         raise InvalidArgumentError(f"{args.scenario}: not a valid TOML file: {exc}") from exc
-    changes = {}
-    if args.random_trials is not None:
-        changes["random_trials"] = args.random_trials
-    if args.centres is not None:
-        changes["centres"] = args.centres
-    if args.start_spread is not None:
-        changes["start_spread"] = args.start_spread
+    changes = {key: getattr(args, key) for key in ("random_trials", "centres", "start_spread")
+               if getattr(args, key) is not None}  # options that are fields of the scenario
     if changes:
         scenario = scenario.replace(**changes)
     search = PolicySearchSettings(
