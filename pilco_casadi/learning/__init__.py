@@ -119,6 +119,7 @@ from pilco_casadi.learning.search import (  # noqa: F401
 from pilco_casadi.learning.settings import (  # noqa: F401
     PLANT_FAILURE_MODES,
     ROBUST_RATE,
+    CurriculumSettings,
     EvaluationSettings,
     LearnSettings,
     PlantSettings,
@@ -219,6 +220,7 @@ __all__ = [
     "LearnSettings",
     "StallSettings",
     "StartSettings",
+    "CurriculumSettings",
     "EvaluationSettings",
     "PlantSettings",
     "PLANT_FAILURE_MODES",

@@ -119,7 +119,10 @@ class TrialRecord:
     ``evaluation_wall_s`` their wall time (s; not in ``trial_wall_s``). With the LQR hand-over
     (``LearnSettings.handover``), ``handover`` holds :meth:`~pilco_casadi.learning.handover.Handover.summary` and
     ``steps``, the trial's steps that ran the LQR, or ``used`` False and the ``reason`` there was none; None when
-    the hand-over is off and for random trials.
+    the hand-over is off and for random trials. ``horizon_steps`` is the number of steps the trial's policy
+    search predicted, and ``predicted_end_cost`` the predicted immediate cost at its last step; the trial ran
+    ``horizon_steps`` steps, fewer than the scenario's under a horizon curriculum (``LearnSettings.curriculum``);
+    both None for random and GP-MPC trials and in records written before they existed.
     """
 
     index: int
@@ -144,6 +147,8 @@ class TrialRecord:
     steps_outside: int | None = None
     mpc: dict[str, Any] | None = None
     handover: dict[str, Any] | None = None
+    horizon_steps: int | None = None
+    predicted_end_cost: float | None = None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrialRecord:
@@ -231,15 +236,20 @@ def _progress(rec: TrialRecord) -> bool:
     return _evaluation.is_robust(rec.success_rate) if rec.success_rate is not None else rec.solved
 
 
-def _stall(records: list[TrialRecord], settings: LearnSettings) -> str | None:
-    """Why the next search restarts on a stall (see :class:`~pilco_casadi.learning.settings.StallSettings`),
-    or None when it does not."""
+def _stall(records: list[TrialRecord], settings: LearnSettings, steps: int | None = None,
+           full: int | None = None) -> str | None:
+    """Why the next search, over a horizon of ``steps`` (the scenario's: ``full``), restarts on a stall (see
+    :class:`~pilco_casadi.learning.settings.StallSettings`), or None when it does not. Only the trials of the same
+    horizon count: predicted costs over other horizons are sums over other numbers of steps (``steps`` None:
+    every trial had the scenario's horizon)."""
     k = settings.stall.trials
     if k == 0:
         return None
     learned = [r for r in records if r.kind == "learned"]
     restarts = [i for i, r in enumerate(learned) if r.search_start == "stall"]
-    recent = learned[restarts[-1] + 1 if restarts else 0:][-k:]
+    recent = learned[restarts[-1] + 1 if restarts else 0:]
+    other = [] if steps is None else [i for i, r in enumerate(recent) if (r.horizon_steps or full) != steps]
+    recent = recent[other[-1] + 1 if other else 0:][-k:]
     if len(recent) < k or any(_progress(r) or r.predicted_cost is None for r in recent):
         return None
     costs = [r.predicted_cost for r in recent if r.predicted_cost is not None]  # all of them (checked above)
@@ -453,7 +463,9 @@ class Learner:
                  f"dt = {sc.dt} s, T = {sc.steps} steps, {sc.policy} policy"
                  + (f" ({sc.centres} centres)" if sc.policy == "rbf" else "") + f", seed {self.settings.seed}"
                  + (f"; the policy search predicts from N(mu0, {sc.start_spread:g} S0)" if sc.start_spread != 1.0
-                    else ""))
+                    else "")
+                 + (f"; the horizon grows from {self.settings.curriculum.start_s:g} s" if
+                    self.settings.curriculum.start_s is not None else ""))
         try:
             while not self.done:
                 if len(self.records) < sc.random_trials:
@@ -492,7 +504,11 @@ class Learner:
         self.say(f"  GP: n = {X.shape[0]}, trained in {gp_wall:.1f} s")
         if self.settings.controller == "mpc":
             return self._mpc_trial(gp, gp_wall)
-        problem = value_problem(self.scenario, gp, self.settings.compile)
+        steps = self.horizon_steps()
+        if steps < self.scenario.steps:
+            self.say(f"  horizon: {steps} of {self.scenario.steps} steps ({steps * self.scenario.dt:g} s; "
+                     f"curriculum)")
+        problem = value_problem(self.scenario, gp, self.settings.compile, steps)
         search = self._search(problem, b, self._constraint_search(problem))
         self.theta = search.theta
         pred = problem.predict(self.theta)
@@ -503,7 +519,7 @@ class Learner:
             outside_p = float(np.max(outside[:, 1:]))
         self.policy_fn = _horizon.controller_function(problem.structure, self.theta, self.scenario.u_max)
         handover = self._handover(gp)
-        tr, wall = self._rollout(self._as_callable(self.policy_fn))
+        tr, wall = self._rollout(self._as_callable(self.policy_fn), steps)
         if isinstance(handover, _handover.Handover):
             handover_info: dict[str, Any] | None = {**handover.summary(), "steps": _handover.handover_steps(
                 handover, self.scenario, tr.observed)}
@@ -516,13 +532,21 @@ class Learner:
                            gp_wall_s=gp_wall, predicted_lost_s=lost_s,
                            search_wall_s=search.wall_s, search_iterations=search.iterations,
                            search_message=search.message, search_start=search.start, predicted_outside_p=outside_p,
-                           handover=handover_info)
+                           handover=handover_info, horizon_steps=steps,
+                           predicted_end_cost=_finite_or_none(pred["cost_mean"][-1]))
         self._save_learned_files(rec, pred, gp)
-        self._evaluate(rec)
+        if steps == self.scenario.steps:  # a shorter trial's policy was searched for the start of a trial alone
+            self._evaluate(rec)
         if self.settings.stop_when_solved:
             self.stop_reason = self._stop_when_solved(rec)
         self._after_trial(rec)
         return rec
+
+    def horizon_steps(self) -> int:
+        """The horizon (steps) of the next learned trial: the scenario's ``steps``, or fewer under the horizon
+        curriculum (:class:`~pilco_casadi.learning.settings.CurriculumSettings`), from the records so far."""
+        return self.settings.curriculum.steps(self.scenario.dt, self.scenario.steps, [
+            r.predicted_end_cost for r in self.records if r.kind == "learned"])
 
     def _handover(self, gp: Any) -> _handover.Handover | str | None:
         """With ``settings.handover.mode = "lqr"``, make ``policy_fn`` the hybrid of the searched policy and the LQR
@@ -616,7 +640,7 @@ class Learner:
                 self.say(f"    policy search: {n_eval:4d} evaluations, J = {v:9.4f}, best {best:9.4f}")
 
         start, kind = self.theta, "previous"
-        stall = _stall(self.records, self.settings)
+        stall = _stall(self.records, self.settings, problem.structure.T, self.scenario.steps)
         compete = bool(stall) and self.settings.stall.mode == "compete" and constraints is None
         if stall:
             start, kind = _initial_policy(self.scenario, self.rng), "stall"
@@ -700,13 +724,15 @@ class Learner:
 
         return policy
 
-    def _rollout(self, policy: Any) -> tuple[Any, float]:
-        """One trial on the plant; a plant that hangs (:class:`~pilco_casadi.errors.PlantTimeoutError`) gives the
-        trial up to its last step, marked failed, and stops the run: its FMU cannot be trusted any more."""
+    def _rollout(self, policy: Any, steps: int | None = None) -> tuple[Any, float]:
+        """One trial of ``steps`` steps (None: the scenario's) on the plant; a plant that hangs
+        (:class:`~pilco_casadi.errors.PlantTimeoutError`) gives the trial up to its last step, marked failed, and
+        stops the run: its FMU cannot be trusted any more."""
         t0 = time.perf_counter()
         x0 = self.rng.multivariate_normal(self.scenario.mu0, self.scenario.S0)
         try:
-            tr = self.plant.rollout(policy, x0, self.scenario.steps, noise_std=self.scenario.noise_std, rng=self.rng)
+            tr = self.plant.rollout(policy, x0, self.scenario.steps if steps is None else steps,
+                                    noise_std=self.scenario.noise_std, rng=self.rng)
         except PlantTimeoutError as exc:
             partial = getattr(exc, "trajectory", None)
             if partial is None:  # it hung before the first step (in its reset): there is no trial to record

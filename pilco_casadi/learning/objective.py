@@ -57,10 +57,11 @@ def training_data(scenario: Scenario, trajectories: Sequence[Trajectory]) -> tup
     return np.vstack(Xs), np.vstack(Ys)
 
 
-def horizon_structure(scenario: Scenario, n: int) -> _horizon.Structure:
-    """The horizon structure of a scenario for a GP of ``n`` points (its policy and cost objects included)."""
+def horizon_structure(scenario: Scenario, n: int, steps: int | None = None) -> _horizon.Structure:
+    """The horizon structure of a scenario for a GP of ``n`` points (its policy and cost objects included), over
+    ``steps`` steps (None: the scenario's ``steps``)."""
     return _horizon.Structure(
-        n=n, Dx=scenario.Dx, U=scenario.U, T=scenario.steps, angles=tuple(scenario.angles),
+        n=n, Dx=scenario.Dx, U=scenario.U, T=scenario.steps if steps is None else steps, angles=tuple(scenario.angles),
         gp_inputs=tuple(scenario.gp_inputs), policy_inputs=tuple(scenario.policy_inputs),
         policy=scenario.policy_object(), cost=scenario.cost_object(),
     )
@@ -140,7 +141,8 @@ class ValueProblem:
                     J=float(np.sum(cost_mean[1:])), lost_step=_horizon.lost_track_step(S, st.angles))
 
 
-def value_problem(scenario: Scenario, gp: Any, compile_settings: CompileSettings | None = None) -> ValueProblem:
+def value_problem(scenario: Scenario, gp: Any, compile_settings: CompileSettings | None = None,
+                  steps: int | None = None) -> ValueProblem:
     """The policy-search objective of the learner for a trained dynamics model.
 
     Parameters
@@ -162,7 +164,7 @@ def value_problem(scenario: Scenario, gp: Any, compile_settings: CompileSettings
     data = gp.moment_inputs()
     n_pad = _compiled.padded_size(data["X"].shape[0])
     data = _compiled.pad_gp_data(data, n_pad)
-    structure = horizon_structure(scenario, n_pad)
+    structure = horizon_structure(scenario, n_pad, steps)
     inputs = dict(mu0=scenario.mu0, S0=scenario.start_spread * scenario.S0, u_max=scenario.u_max,
                   target=scenario.cost_target, W=scenario.cost_W, **data)
     fixed = {k: ca.DM(v) for k, v in inputs.items()}
