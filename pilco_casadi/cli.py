@@ -140,7 +140,8 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
 
 _LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "start_spread", "optimizer", "max_iter",
                       "max_search_time", "stop_when_solved", "on_plant_failure", "stall_trials", "stall_mode",
-                      "no_compile", "evaluate", "starts", "constraints", "controller", "mpc_horizon", "handover")
+                      "no_compile", "evaluate", "starts", "constraints", "controller", "mpc_horizon", "handover",
+                      "horizon_start")
 
 
 EVALUATE_ROLLOUTS = 20
@@ -177,7 +178,7 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
     from pilco_casadi.learning.mpc import MPCSettings
     from pilco_casadi.learning.scenarios import get_scenario
     from pilco_casadi.learning.search import PolicySearchSettings
-    from pilco_casadi.learning.settings import EvaluationSettings, StartSettings
+    from pilco_casadi.learning.settings import CurriculumSettings, EvaluationSettings, StartSettings
     from pilco_casadi.moments.compiled import CompileSettings
 
     if args.scenario is None:
@@ -219,6 +220,7 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
                              evaluation=EvaluationSettings(rollouts=EVALUATE_ROLLOUTS if args.evaluate is None
                                                            else args.evaluate),
                              starts=StartSettings(n=1 if args.starts is None else args.starts),
+                             curriculum=CurriculumSettings(start_s=args.horizon_start),
                              # a GP-MPC run has no searched policy to hand over from: its default is off
                              handover=HandoverSettings(mode=args.handover or (
                                  "off" if args.controller == "mpc" else HANDOVER)),
@@ -318,6 +320,11 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--starts", type=int, default=None, metavar="N",
                    help="policy searches per learned trial from different starts, the best predicted one kept, "
                    "run in parallel local processes (default 1, the paper's Algorithm 1)")
+    p.add_argument("--horizon-start", type=float, default=None, metavar="S",
+                   help="a horizon curriculum: the first learned trial predicts and runs S seconds, and the horizon "
+                   "grows to the scenario's by the rule of CurriculumSettings (its other fields with --set "
+                   "curriculum.KEY=... in a sweep); default: the scenario's horizon throughout, the paper's "
+                   "Algorithm 1")
     p.add_argument("--handover", choices=["off", "lqr"], default=None,
                    help="near the goal, hand over from the searched policy to an LQR gain designed on the trial's "
                    f"learned model (lqr; the trials, their evaluation and policy.casadi run the hybrid) or not (off, "
