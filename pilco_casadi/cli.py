@@ -178,7 +178,7 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
     from pilco_casadi.learning.mpc import MPCSettings
     from pilco_casadi.learning.scenarios import get_scenario
     from pilco_casadi.learning.search import PolicySearchSettings
-    from pilco_casadi.learning.settings import CurriculumSettings, EvaluationSettings, StartSettings
+    from pilco_casadi.learning.settings import EvaluationSettings, StartSettings
     from pilco_casadi.moments.compiled import CompileSettings
 
     if args.scenario is None:
@@ -203,6 +203,8 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         raise InvalidArgumentError(f"{args.scenario}: not a valid TOML file: {exc}") from exc
     changes = {key: getattr(args, key) for key in ("random_trials", "centres", "start_spread")
                if getattr(args, key) is not None}  # options that are fields of the scenario
+    if args.horizon_start is not None:
+        changes["horizon_start_s"] = None if args.horizon_start == "off" else float(args.horizon_start)
     if changes:
         scenario = scenario.replace(**changes)
     search = PolicySearchSettings(
@@ -220,13 +222,22 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
                              evaluation=EvaluationSettings(rollouts=EVALUATE_ROLLOUTS if args.evaluate is None
                                                            else args.evaluate),
                              starts=StartSettings(n=1 if args.starts is None else args.starts),
-                             curriculum=CurriculumSettings(start_s=args.horizon_start),
                              # a GP-MPC run has no searched policy to hand over from: its default is off
                              handover=HandoverSettings(mode=args.handover or (
                                  "off" if args.controller == "mpc" else HANDOVER)),
                              controller=args.controller or "policy",
                              mpc=MPCSettings(**({} if args.mpc_horizon is None else {"horizon": args.mpc_horizon})))
     return scenario, settings
+
+
+def _seconds_or_off(text: str) -> str:
+    """``--horizon-start``: "off" or a number of seconds (checked by the scenario)."""
+    if text != "off":
+        try:
+            float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number of seconds or 'off', got {text!r}") from None
+    return text
 
 
 def _interrupted(out: str) -> str:
@@ -320,11 +331,11 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--starts", type=int, default=None, metavar="N",
                    help="policy searches per learned trial from different starts, the best predicted one kept, "
                    "run in parallel local processes (default 1, the paper's Algorithm 1)")
-    p.add_argument("--horizon-start", type=float, default=None, metavar="S",
+    p.add_argument("--horizon-start", type=_seconds_or_off, default=None, metavar="S",
                    help="a horizon curriculum: the first learned trial predicts and runs S seconds, and the horizon "
-                   "grows to the scenario's by the rule of CurriculumSettings (its other fields with --set "
-                   "curriculum.KEY=... in a sweep); default: the scenario's horizon throughout, the paper's "
-                   "Algorithm 1")
+                   "grows to the scenario's by the scenario's rule (Scenario.horizon_start_s; its other fields "
+                   "with --set KEY=... in a sweep); off: the whole horizon in every trial, the paper's Algorithm 1; "
+                   "default: the scenario's")
     p.add_argument("--handover", choices=["off", "lqr"], default=None,
                    help="near the goal, hand over from the searched policy to an LQR gain designed on the trial's "
                    f"learned model (lqr; the trials, their evaluation and policy.casadi run the hybrid) or not (off, "

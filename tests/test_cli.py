@@ -190,16 +190,18 @@ def test_the_learn_command_takes_the_scenarios_start_spread_unless_told_otherwis
         scenario("pendulum", "--start-spread", "0")
 
 
-def test_the_learn_command_runs_a_horizon_curriculum_only_when_told():
+def test_the_learn_command_takes_the_scenarios_horizon_curriculum_unless_told_otherwise():
     from pilco_casadi.cli import _learn_settings, build_parser
-    from pilco_casadi.learning import CurriculumSettings
 
-    def settings(*args):
-        return _learn_settings(build_parser().parse_args(["learn", *args]))[1]
+    def scenario(*args):
+        return _learn_settings(build_parser().parse_args(["learn", *args]))[0]
 
-    assert settings("double-pendulum").curriculum == CurriculumSettings()  # off: the scenario's horizon throughout
-    assert settings("double-pendulum", "--horizon-start", "1.5").curriculum == CurriculumSettings(start_s=1.5)
-    with pytest.raises(ValueError, match="curriculum.start_s"):
-        settings("double-pendulum", "--horizon-start", "0")
+    assert scenario("double-pendulum").horizon_start_s is None  # none: the scenario's horizon throughout
+    assert scenario("double-pendulum", "--horizon-start", "1.5").horizon_start_s == 1.5
+    assert scenario("double-pendulum", "--horizon-start", "1.5", "--horizon-start", "off").horizon_start_s is None
+    with pytest.raises(ValueError, match="horizon_start_s"):
+        scenario("double-pendulum", "--horizon-start", "0")
+    with pytest.raises(SystemExit):
+        scenario("double-pendulum", "--horizon-start", "soon")
     with pytest.raises(ValueError, match="--horizon-start"):  # a resumed run keeps the curriculum it had
-        settings("--resume", "somewhere", "--horizon-start", "1.5")
+        scenario("--resume", "somewhere", "--horizon-start", "1.5")

@@ -119,7 +119,6 @@ from pilco_casadi.learning.search import (  # noqa: F401
 from pilco_casadi.learning.settings import (  # noqa: F401
     PLANT_FAILURE_MODES,
     ROBUST_RATE,
-    CurriculumSettings,
     EvaluationSettings,
     LearnSettings,
     PlantSettings,
@@ -220,7 +219,6 @@ __all__ = [
     "LearnSettings",
     "StallSettings",
     "StartSettings",
-    "CurriculumSettings",
     "EvaluationSettings",
     "PlantSettings",
     "PLANT_FAILURE_MODES",

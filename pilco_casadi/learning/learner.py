@@ -121,8 +121,9 @@ class TrialRecord:
     ``steps``, the trial's steps that ran the LQR, or ``used`` False and the ``reason`` there was none; None when
     the hand-over is off and for random trials. ``horizon_steps`` is the number of steps the trial's policy
     search predicted, and ``predicted_end_cost`` the predicted immediate cost at its last step; the trial ran
-    ``horizon_steps`` steps, fewer than the scenario's under a horizon curriculum (``LearnSettings.curriculum``);
-    both None for random and GP-MPC trials and in records written before they existed.
+    ``horizon_steps`` steps, fewer than the scenario's under its horizon curriculum
+    (``Scenario.horizon_start_s``); both None for random and GP-MPC trials and in records written before they
+    existed.
     """
 
     index: int
@@ -464,8 +465,8 @@ class Learner:
                  + (f" ({sc.centres} centres)" if sc.policy == "rbf" else "") + f", seed {self.settings.seed}"
                  + (f"; the policy search predicts from N(mu0, {sc.start_spread:g} S0)" if sc.start_spread != 1.0
                     else "")
-                 + (f"; the horizon grows from {self.settings.curriculum.start_s:g} s" if
-                    self.settings.curriculum.start_s is not None else ""))
+                 + (f"; the horizon grows from {sc.horizon_start_s:g} s" if sc.horizon_start_s is not None
+                    and self.settings.controller == "policy" else ""))
         try:
             while not self.done:
                 if len(self.records) < sc.random_trials:
@@ -543,10 +544,9 @@ class Learner:
         return rec
 
     def horizon_steps(self) -> int:
-        """The horizon (steps) of the next learned trial: the scenario's ``steps``, or fewer under the horizon
-        curriculum (:class:`~pilco_casadi.learning.settings.CurriculumSettings`), from the records so far."""
-        return self.settings.curriculum.steps(self.scenario.dt, self.scenario.steps, [
-            r.predicted_end_cost for r in self.records if r.kind == "learned"])
+        """The horizon (steps) of the next learned trial: the scenario's ``steps``, or fewer under its horizon
+        curriculum (:meth:`~pilco_casadi.learning.scenarios.Scenario.horizon_steps`), from the records so far."""
+        return self.scenario.horizon_steps([r.predicted_end_cost for r in self.records if r.kind == "learned"])
 
     def _handover(self, gp: Any) -> _handover.Handover | str | None:
         """With ``settings.handover.mode = "lqr"``, make ``policy_fn`` the hybrid of the searched policy and the LQR

@@ -25,8 +25,9 @@ Example TOML file (a pendulum FMU of one's own)::
     # kind = "quadratic"             # c = (xa - target)^T W (xa - target) instead of the saturating cost
 
 Further optional keys: ``policy = "linear"`` (default ``"rbf"``), ``centres``, ``random_trials``, ``trials``,
-``b0``, ``start_spread``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``,
-``solved_window_s`` (the fields of :class:`Scenario`), and chance constraints on states as ``[[constraints]]``
+``b0``, ``start_spread``, ``horizon_start_s``, ``horizon_step_s``, ``horizon_end_cost``, ``horizon_patience``,
+``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s`` (the fields of
+:class:`Scenario`), and chance constraints on states as ``[[constraints]]``
 tables (format in :mod:`pilco_casadi.learning.constraints`)::
 
     [[constraints]]
@@ -43,6 +44,7 @@ map and the upright target then come from the model's geometry with the scenario
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -217,6 +219,16 @@ class Scenario:
         from N(mu0, S0): 1 (the default) is the paper's objective; k > 1 asks the policy to succeed from a wider
         set of start states than it meets, a margin of robustness (the trials' predicted costs are then those of
         the wider start)
+    horizon_start_s : a horizon curriculum (None, the default, for none: every learned trial predicts and runs
+        ``steps``): the first learned trial's policy search predicts ``ceil(horizon_start_s / dt)`` steps (at most
+        ``steps``), and the trial runs that many steps on the plant, costing that much experience. After each
+        learned trial the horizon grows by ``ceil(horizon_step_s / dt)`` steps, up to ``steps``, when the trial's
+        predicted immediate cost at the end of its horizon is at most ``horizon_end_cost``, or when
+        ``horizon_patience`` learned trials in a row have had it (:meth:`horizon_steps`). A shorter trial is never
+        solved and its policy is not evaluated; GP-MPC trials plan over their own horizon and run ``steps``
+    horizon_step_s : see ``horizon_start_s`` (s, positive)
+    horizon_end_cost : see ``horizon_start_s`` (units of the cost; the saturating cost lies in [0, 1])
+    horizon_patience : see ``horizon_start_s`` (a positive integer)
     noise_std : standard deviation of the measurement noise on recorded states
     solved_cost : a trial is solved when the immediate cost stays below this for the last ``solved_window_s``
     solved_window_s : see ``solved_cost``
@@ -246,6 +258,10 @@ class Scenario:
     centres: int = 50
     b0: float = 0.0
     start_spread: float = 1.0
+    horizon_start_s: float | None = None
+    horizon_step_s: float = 0.5
+    horizon_end_cost: float = 0.5
+    horizon_patience: int = 2
     noise_std: float = 0.01
     solved_cost: float = SOLVED_COST
     solved_window_s: float = SOLVED_WINDOW_S
@@ -286,6 +302,11 @@ class Scenario:
                 "random_trials: expected at least one trial in all, got random_trials = trials = 0")
         self.b0 = as_finite_float("b0", self.b0)
         self.start_spread = as_positive_float("start_spread", self.start_spread)
+        if self.horizon_start_s is not None:
+            self.horizon_start_s = as_positive_float("horizon_start_s", self.horizon_start_s)
+        self.horizon_step_s = as_positive_float("horizon_step_s", self.horizon_step_s)
+        self.horizon_end_cost = as_finite_float("horizon_end_cost", self.horizon_end_cost)
+        self.horizon_patience = as_positive_int("horizon_patience", self.horizon_patience)
         self.noise_std = _at_least_zero("noise_std", self.noise_std, "standard deviation")
         self.solved_cost = as_positive_float("solved_cost", self.solved_cost)
         self.solved_window_s = _at_least_zero("solved_window_s", self.solved_window_s, "number of seconds")
@@ -325,6 +346,32 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps T of a trial and of the prediction horizon."""
         return int(round(self.duration_s / self.dt))
+
+    def horizon_steps(self, end_costs: list[float | None]) -> int:
+        """The horizon (steps) of the next learned trial under the scenario's horizon curriculum.
+
+        Parameters
+        ----------
+        end_costs : the predicted immediate cost at the end of the horizon of each learned trial so far, in
+            order (None where it was not finite, which never grows the horizon by itself)
+
+        Returns
+        -------
+        int
+            ``steps`` without a curriculum (``horizon_start_s`` None), else the horizon its rule gives after
+            those trials (see ``horizon_start_s``).
+        """
+        if self.horizon_start_s is None:
+            return self.steps
+        steps = min(self.steps, max(1, math.ceil(self.horizon_start_s / self.dt - 1e-9)))
+        grow = max(1, math.ceil(self.horizon_step_s / self.dt - 1e-9))
+        kept = 0
+        for end_cost in end_costs:
+            kept += 1
+            if steps < self.steps and ((end_cost is not None and end_cost <= self.horizon_end_cost)
+                                       or kept >= self.horizon_patience):
+                steps, kept = min(self.steps, steps + grow), 0
+        return steps
 
     @property
     def Dx(self) -> int:

@@ -5,16 +5,15 @@ and one branch per concern: ``search`` (the policy optimiser, :class:`~pilco_cas
 PolicySearchSettings`), ``model`` (the dynamics model: full GP and FITC and when each is used,
 :class:`~pilco_casadi.gp.DynamicsModelSettings`), ``compile`` (native code,
 :class:`~pilco_casadi.moments.compiled.CompileSettings`), ``stall`` (restarts on a stall,
-:class:`StallSettings`), ``starts`` (several policy searches per learned trial, :class:`StartSettings`) and
-``curriculum`` (a horizon that grows from a short one, :class:`CurriculumSettings`); and two
+:class:`StallSettings`) and ``starts`` (several policy searches per learned trial, :class:`StartSettings`); and two
 branches that say where and how the run runs, not what it computes, so checkpoints do not store them:
 ``plant`` (wall-time limits and isolation, :class:`PlantSettings`) and ``client`` (where the searches of several
 starts run). Nothing is read from environment variables.
 
 ``to_dict`` / ``from_dict`` give the plain nested layout stored in checkpoints; ``from_dict`` also reads the
 layouts of older checkpoints (``gp`` for the full GP's training, ``stall_trials``/``stall_tolerance`` at the top
-level, no ``compile``, no ``starts``, no ``handover``, no ``curriculum``), with the defaults of settings added
-since, which keep the behaviour from before they existed.
+level, no ``compile``, no ``starts``, no ``handover``), with the defaults of settings added since, which keep the
+behaviour from before they existed.
 """
 
 from __future__ import annotations
@@ -36,8 +35,7 @@ from pilco_casadi.learning.mpc import CONTROLLERS, MPCSettings
 from pilco_casadi.learning.search import PolicySearchSettings
 from pilco_casadi.moments.compiled import CompileSettings
 
-__all__ = ["LearnSettings", "StallSettings", "StartSettings", "CurriculumSettings", "EvaluationSettings",
-           "PlantSettings",
+__all__ = ["LearnSettings", "StallSettings", "StartSettings", "EvaluationSettings", "PlantSettings",
            "PLANT_FAILURE_MODES", "ROBUST_RATE"]
 
 _NOT_STORED_COMPILE = ("cache_dir", "value_function", "compile_after_s")
@@ -139,77 +137,6 @@ class StartSettings:
 
 
 @dataclass
-class CurriculumSettings:
-    """A horizon curriculum: the first learned trials predict, and run, a shorter horizon than the scenario's,
-    which grows until it is the scenario's own (off by default, as in the paper).
-
-    With ``start_s`` set, the first learned trial's policy search predicts ``ceil(start_s / dt)`` steps (at
-    most the scenario's ``steps``) and the trial runs that many steps on the plant, so it costs that much
-    experience. After each learned trial the horizon grows by ``ceil(step_s / dt)`` steps (up to the
-    scenario's) when the trial's predicted immediate cost at the end of its horizon is at most ``end_cost``,
-    or when ``patience`` learned trials in a row have had this horizon. The horizon of every trial follows from
-    the records before it, so a resumed run takes the same horizons. A trial shorter than the scenario's
-    ``steps`` is never solved (the solved rule needs a whole trial) and its policy is not evaluated (its
-    search knew nothing of the rest of the trial); stalls are counted among the trials of one horizon, since
-    their predicted costs are sums over different numbers of steps otherwise. Random trials keep the
-    scenario's length.
-
-    Attributes
-    ----------
-    start_s : the first learned trial's horizon (s), a positive number; None (the default) for the scenario's
-        horizon throughout
-    step_s : how much the horizon grows each time (s), a positive number
-    end_cost : predicted immediate cost at the end of the horizon at or below which it grows (units of the
-        cost; the saturating cost lies in [0, 1])
-    patience : learned trials with one horizon after which it grows anyway, an integer >= 1
-    """
-
-    start_s: float | None = None
-    step_s: float = 0.5
-    end_cost: float = 0.5
-    patience: int = 2
-
-    def __post_init__(self) -> None:
-        for name in ("start_s", "step_s"):
-            value = getattr(self, name)
-            if (name == "step_s" or value is not None) and (
-                    not _is_real(value) or not (math.isfinite(value) and value > 0)):
-                raise InvalidArgumentError(f"curriculum.{name}: expected a positive number of seconds"
-                                           f"{' or None (off)' if name == 'start_s' else ''}, got {value!r}")
-        if not _is_real(self.end_cost) or not math.isfinite(self.end_cost):
-            raise InvalidArgumentError(f"curriculum.end_cost: expected a finite number, got {self.end_cost!r}")
-        if not _is_int(self.patience) or self.patience < 1:
-            raise InvalidArgumentError(f"curriculum.patience: expected an integer >= 1, got {self.patience!r}")
-        self.start_s = None if self.start_s is None else float(self.start_s)
-        self.step_s, self.end_cost, self.patience = float(self.step_s), float(self.end_cost), int(self.patience)
-
-    def steps(self, dt: float, full: int, end_costs: list[float | None]) -> int:
-        """The horizon (steps) of the next learned trial.
-
-        Parameters
-        ----------
-        dt : the scenario's sampling interval (s); full : the scenario's horizon (steps)
-        end_costs : the predicted immediate cost at the end of the horizon of each learned trial so far, in
-            order (None where it was not finite)
-
-        Returns
-        -------
-        int
-            ``full`` when the curriculum is off, else the horizon its rule gives after those trials.
-        """
-        if self.start_s is None:
-            return full
-        steps = min(full, max(1, math.ceil(self.start_s / dt - 1e-9)))
-        grow = max(1, math.ceil(self.step_s / dt - 1e-9))
-        kept = 0
-        for end_cost in end_costs:
-            kept += 1
-            if steps < full and ((end_cost is not None and end_cost <= self.end_cost) or kept >= self.patience):
-                steps, kept = min(full, steps + grow), 0
-        return steps
-
-
-@dataclass
 class EvaluationSettings:
     """The evaluation of every learned trial's executed policy over fresh rollouts (off by default, as in the paper).
 
@@ -281,7 +208,6 @@ class LearnSettings:
     compile : native code of the horizon (switch, compiler, cache folder; the folder is not part of the run)
     stall : restarts of the policy search on a stall
     starts : several policy searches per learned trial (multi-start); one by default
-    curriculum : a horizon growing from a short one over the first learned trials; off by default
     evaluation : fresh rollouts of every learned trial's policy (its success rate), none by default
     handover : the hand-over of the executed policy to an LQR gain near the goal (:mod:`pilco_casadi.learning.
         handover`), off by default; with ``mode = "lqr"`` every learned trial, its evaluation and the saved
@@ -308,7 +234,6 @@ class LearnSettings:
     compile: CompileSettings = field(default_factory=CompileSettings)
     stall: StallSettings = field(default_factory=StallSettings)
     starts: StartSettings = field(default_factory=StartSettings)
-    curriculum: CurriculumSettings = field(default_factory=CurriculumSettings)
     evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
     handover: HandoverSettings = field(default_factory=HandoverSettings)
     plant: PlantSettings = field(default_factory=PlantSettings)
@@ -337,7 +262,6 @@ class LearnSettings:
         self.trials = None if self.trials is None else int(self.trials)
         for name, cls in (("search", PolicySearchSettings), ("model", DynamicsModelSettings),
                           ("compile", CompileSettings), ("stall", StallSettings), ("starts", StartSettings),
-                          ("curriculum", CurriculumSettings),
                           ("evaluation", EvaluationSettings), ("handover", HandoverSettings),
                           ("plant", PlantSettings), ("mpc", MPCSettings)):
             value = getattr(self, name)
@@ -350,9 +274,6 @@ class LearnSettings:
             raise InvalidArgumentError("handover.mode: a GP-MPC run (controller = 'mpc') has no searched policy to "
                                        f"hand over from; expected 'off' (--set handover.mode=off in a sweep), got "
                                        f"{self.handover.mode!r}")
-        if self.controller == "mpc" and self.curriculum.start_s is not None:
-            raise InvalidArgumentError("curriculum.start_s: a GP-MPC run (controller = 'mpc') plans over its own "
-                                       f"horizon (mpc.horizon); expected None, got {self.curriculum.start_s!r}")
         if not isinstance(self.stop_when_solved, (bool, np.bool_)):
             raise InvalidArgumentError(f"stop_when_solved: expected True or False, got {self.stop_when_solved!r}")
         if not isinstance(self.on_plant_failure, str) or self.on_plant_failure not in PLANT_FAILURE_MODES:

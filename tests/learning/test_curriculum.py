@@ -1,55 +1,60 @@
-"""The horizon curriculum: the first learned trials predict and run a shorter horizon, which grows by its rule to
-the scenario's; off by default, as in the paper."""
+"""The horizon curriculum of a scenario: the first learned trials predict and run a shorter horizon, which grows
+by its rule to the scenario's; off unless the scenario has one."""
+
+import math
 
 import numpy as np
 import pytest
 
 from pilco_casadi.errors import InvalidArgumentError
-from pilco_casadi.learning import CurriculumSettings, Learner, LearnSettings, StallSettings, learn
+from pilco_casadi.learning import Learner, LearnSettings, Scenario, StallSettings, learn
 from pilco_casadi.learning.scenarios import get_scenario
 from pilco_casadi.learning.search import PolicySearchSettings
 
 
-def test_off_by_default_every_trial_has_the_scenario_horizon():
-    assert LearnSettings().curriculum == CurriculumSettings(start_s=None)
-    assert CurriculumSettings().steps(0.1, 40, [0.0, 1.0, 0.0]) == 40
+def _two_link(**changes):
+    return get_scenario("double-pendulum").replace(**changes)  # dt 0.1 s, 30 steps
+
+
+def test_without_a_curriculum_every_trial_has_the_scenario_horizon():
+    sc = _two_link()
+    assert sc.horizon_start_s is None and sc.horizon_steps([0.0, 1.0, 0.0]) == sc.steps == 30
 
 
 def test_the_horizon_grows_when_its_end_is_predicted_cheap_or_after_patience_trials():
-    c = CurriculumSettings(start_s=1.5, step_s=0.5, end_cost=0.3, patience=3)
-    assert c.steps(0.1, 30, []) == 15  # ceil(1.5 / 0.1), not 16 from a rounding error of 1.5 / 0.1
-    assert c.steps(0.1, 30, [0.9]) == 15
-    assert c.steps(0.1, 30, [0.3]) == 20  # at or below end_cost: one growth of ceil(0.5 / 0.1) steps
-    assert c.steps(0.1, 30, [0.9, 0.9]) == 15
-    assert c.steps(0.1, 30, [0.9, 0.9, 0.9]) == 20  # patience: three trials with one horizon
-    assert c.steps(0.1, 30, [0.9, 0.9, 0.9, 0.1]) == 25  # the count starts again at each growth
-    assert c.steps(0.1, 30, [None, None, None]) == 20  # a non-finite end cost never grows it; patience does
-    assert c.steps(0.1, 30, [0.0] * 10) == 30  # never beyond the scenario's horizon
-    assert CurriculumSettings(start_s=9.0).steps(0.1, 30, []) == 30
-    assert CurriculumSettings(start_s=0.01, step_s=0.01, patience=1).steps(0.1, 30, [1.0]) == 2  # at least 1 step
+    sc = _two_link(horizon_start_s=1.5, horizon_step_s=0.5, horizon_end_cost=0.3, horizon_patience=3)
+    assert sc.horizon_steps([]) == 15  # ceil(1.5 / 0.1), not 16 from a rounding error of 1.5 / 0.1
+    assert sc.horizon_steps([0.9]) == 15
+    assert sc.horizon_steps([0.3]) == 20  # at or below horizon_end_cost: one growth of ceil(0.5 / 0.1) steps
+    assert sc.horizon_steps([0.9, 0.9]) == 15
+    assert sc.horizon_steps([0.9, 0.9, 0.9]) == 20  # patience: three trials with one horizon
+    assert sc.horizon_steps([0.9, 0.9, 0.9, 0.1]) == 25  # the count starts again at each growth
+    assert sc.horizon_steps([None, None, None]) == 20  # a non-finite end cost never grows it; patience does
+    assert sc.horizon_steps([0.0] * 10) == 30  # never beyond the scenario's horizon
+    assert _two_link(horizon_start_s=9.0).horizon_steps([]) == 30
+    tiny = _two_link(horizon_start_s=0.01, horizon_step_s=0.01, horizon_patience=1)
+    assert tiny.horizon_steps([1.0]) == 2  # at least one step, and one step more at each growth
 
 
 @pytest.mark.parametrize("bad, key", [
-    (dict(start_s=0.0), "start_s"), (dict(start_s=-1.0), "start_s"), (dict(start_s=np.inf), "start_s"),
-    (dict(start_s=True), "start_s"), (dict(step_s=0.0), "step_s"), (dict(step_s=None), "step_s"),
-    (dict(end_cost=np.nan), "end_cost"), (dict(patience=0), "patience"), (dict(patience=1.5), "patience"),
+    (dict(horizon_start_s=0.0), "horizon_start_s"), (dict(horizon_start_s=-1.0), "horizon_start_s"),
+    (dict(horizon_start_s=math.inf), "horizon_start_s"), (dict(horizon_start_s=True), "horizon_start_s"),
+    (dict(horizon_step_s=0.0), "horizon_step_s"), (dict(horizon_step_s=None), "horizon_step_s"),
+    (dict(horizon_end_cost=math.nan), "horizon_end_cost"), (dict(horizon_patience=0), "horizon_patience"),
+    (dict(horizon_patience=1.5), "horizon_patience"),
 ])
 def test_bad_values_are_refused_naming_the_key(bad, key):
-    with pytest.raises(InvalidArgumentError, match=f"curriculum.{key}"):
-        CurriculumSettings(**bad)
+    with pytest.raises(InvalidArgumentError, match=key):
+        _two_link(**bad)
 
 
-def test_gp_mpc_plans_over_its_own_horizon_and_refuses_a_curriculum():
-    with pytest.raises(InvalidArgumentError, match="curriculum.start_s"):
-        LearnSettings(controller="mpc", curriculum=CurriculumSettings(start_s=1.0))
-
-
-def test_settings_without_a_curriculum_read_as_off_and_the_curriculum_is_stored():
-    st = LearnSettings(curriculum=CurriculumSettings(start_s=1.5))
-    assert LearnSettings.from_dict(st.to_dict()) == st
-    old = LearnSettings().to_dict()
-    del old["curriculum"]  # a checkpoint written before the curriculum existed
-    assert LearnSettings.from_dict(old).curriculum.start_s is None
+def test_a_scenario_stored_before_the_curriculum_has_none_and_the_curriculum_is_stored():
+    sc = _two_link(horizon_start_s=1.5, horizon_patience=3)
+    assert Scenario.from_dict(sc.to_dict()).to_dict() == sc.to_dict()
+    old = _two_link().to_dict()
+    for key in ("horizon_start_s", "horizon_step_s", "horizon_end_cost", "horizon_patience"):
+        del old[key]  # a checkpoint written before the curriculum existed
+    assert Scenario.from_dict(old).to_dict() == _two_link().to_dict()
 
 
 def test_a_stall_counts_only_the_trials_of_the_next_horizon():
@@ -71,9 +76,11 @@ def test_a_stall_counts_only_the_trials_of_the_next_horizon():
 
 
 def _short_run(seed=5):
-    sc = get_scenario("pendulum").replace(centres=10, duration_s=2.0, random_trials=1)  # dt 0.1 s: 20 steps
-    st = LearnSettings(seed=seed, trials=4, search=PolicySearchSettings(max_iter=15, max_time_s=1e4),
-                       curriculum=CurriculumSettings(start_s=1.0, step_s=0.5, end_cost=-1.0, patience=1))
+    sc = get_scenario("pendulum").replace(centres=10, duration_s=2.0, random_trials=1,  # dt 0.1 s: 20 steps
+                                          horizon_start_s=1.0, horizon_step_s=0.5, horizon_end_cost=-1.0,
+                                          horizon_patience=1)
+    st = LearnSettings(seed=seed, trials=4, search=PolicySearchSettings(max_iter=15, max_time_s=1e4))
+    st.evaluation.rollouts = 2
     return sc, st
 
 
@@ -81,13 +88,11 @@ def _short_run(seed=5):
 def curriculum_run(tmp_path_factory):
     sc, st = _short_run()
     out = tmp_path_factory.mktemp("curriculum")
-    st.evaluation.rollouts = 2
     return learn(sc, st, out, log=None), out
 
 
 def test_each_learned_trial_predicts_and_runs_its_horizon_and_only_whole_trials_are_judged(curriculum_run):
     result, out = curriculum_run
-    sc = result.scenario
     # patience 1: the horizon grows by 5 steps after every learned trial, from 10 to the scenario's 20
     assert [t.horizon_steps for t in result.trials] == [None, 10, 15, 20, 20]
     assert [tr.n_steps for tr in result.trajectories] == [20, 10, 15, 20, 20]  # random trials keep their length
@@ -100,13 +105,11 @@ def test_each_learned_trial_predicts_and_runs_its_horizon_and_only_whole_trials_
     # a shorter trial is never solved, and its policy (searched for the start of a trial) is not evaluated
     assert [t.solved for t in result.trials[1:3]] == [False, False]
     assert [t.success_rate is None for t in result.trials] == [True, True, True, False, False]
-    assert sc.steps == 20
 
 
 def test_a_run_with_a_curriculum_resumed_after_a_kill_is_the_same_bit_for_bit(curriculum_run, tmp_path):
     result, _ = curriculum_run
     sc, st = _short_run()
-    st.evaluation.rollouts = 2
     first = Learner(sc, st, tmp_path, log=None)
     first.random_trial()
     first.learned_trial()  # the horizons of the rest follow from the records the checkpoint holds
@@ -119,10 +122,18 @@ def test_a_run_with_a_curriculum_resumed_after_a_kill_is_the_same_bit_for_bit(cu
     np.testing.assert_array_equal(again.theta, result.theta)
 
 
-def test_without_a_curriculum_the_records_hold_the_scenario_horizon(tmp_path):
+def test_without_a_curriculum_the_records_hold_the_scenario_horizon():
     sc, st = _short_run()
-    st.curriculum = CurriculumSettings()
     st.trials = 1
-    result = learn(sc, st, None, log=None)
+    result = learn(sc.replace(horizon_start_s=None), st, None, log=None)
     assert [t.horizon_steps for t in result.trials] == [None, 20]
     assert result.trajectories[1].n_steps == 20
+
+
+def test_gp_mpc_plans_over_its_own_horizon_and_runs_whole_trials():
+    sc, st = _short_run()
+    st.trials, st.controller, st.evaluation.rollouts = 1, "mpc", 0
+    st.handover.mode = "off"
+    st.mpc.horizon = 5
+    result = learn(sc, st, None, log=None)
+    assert [tr.n_steps for tr in result.trajectories] == [20, 20]
