@@ -46,7 +46,8 @@ def judge_run(run: Path, rollouts: int, settings: _handover.HandoverSettings) ->
     records = ck.records
     trials = []
     for rec in records:
-        if rec["kind"] != "learned" or not (run / f"prediction_{rec['index']:02d}.npz").is_file():
+        if rec["kind"] != "learned" or not (run / f"prediction_{rec['index']:02d}.npz").is_file() or (
+                rec.get("horizon_steps") or scenario.steps) < scenario.steps:  # a shorter trial of a curriculum
             continue
         tm = trial_model(run, rec["index"])
         plain = controller_function(tm.structure, tm.theta, scenario.u_max)

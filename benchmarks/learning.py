@@ -213,8 +213,9 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
             "success_rate_20": row["success_rate"], "success_rates": row.get("success_rates", {}),
             "held_out_success_20": held_out_success(run_of[row["run"]]),
             "worker": row["worker"], "attempts": row["attempts"],
-            "trials": [{k: t[k] for k in ("kind", "experience_s", "predicted_cost", "actual_cost", "predicted_lost_s",
-                                          "solved", "gp_wall_s", "search_wall_s", "search_iterations")}
+            "trials": [{**{k: t[k] for k in ("kind", "experience_s", "predicted_cost", "actual_cost",
+                                             "predicted_lost_s", "solved", "gp_wall_s", "search_wall_s",
+                                             "search_iterations")}, "horizon_steps": t.get("horizon_steps")}
                        for t in trials],
             "run_dir": str(spec.out / row["run"]),
         })

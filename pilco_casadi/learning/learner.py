@@ -121,7 +121,7 @@ class TrialRecord:
     ``steps``, the trial's steps that ran the LQR, or ``used`` False and the ``reason`` there was none; None when
     the hand-over is off and for random trials. ``horizon_steps`` is the number of steps the trial's policy
     search predicted, and ``predicted_end_cost`` the predicted immediate cost at its last step; the trial ran
-    ``horizon_steps`` steps, fewer than the scenario's under its horizon curriculum
+    ``horizon_steps`` steps (fewer when the plant failed), fewer than the scenario's under its horizon curriculum
     (``Scenario.horizon_start_s``); both None for random and GP-MPC trials and in records written before they
     existed.
     """

@@ -150,8 +150,8 @@ def trial_model(out_dir: str | Path, trial: int, say: Callable[[str], None] = la
     (and, for the sparse model, the inducing inputs) the run saved for that trial in
     ``prediction_KK.npz``, so it predicts what the run's model predicted; a sparse model of a run written
     before the inducing inputs were saved is trained again from those hyperparameters
-    (``TrialModel.exact`` is then False). The objective is the learner's (same horizon, cost, start
-    distribution, exploration weight and native-code settings).
+    (``TrialModel.exact`` is then False). The objective is the learner's (same horizon, that of the trial's
+    record under a horizon curriculum, cost, start distribution, exploration weight and native-code settings).
 
     Parameters
     ----------
@@ -188,7 +188,7 @@ def trial_model(out_dir: str | Path, trial: int, say: Callable[[str], None] = la
             theta_before = np.array(saved["theta"])
     X, Y = training_data(scenario, ck.trajectories[:K])
     gp, exact = rebuild_dynamics_model(X, Y, log_hyp, inducing, settings.model, trial=K, say=say)
-    problem = value_problem(scenario, gp, settings.compile)
+    problem = value_problem(scenario, gp, settings.compile, ck.records[K].get("horizon_steps"))
     b = exploration_weight(K - scenario.random_trials, n_learned, scenario.b0)
     return TrialModel(trial=K, n=int(X.shape[0]), gp=gp, exact=exact, b=b, theta=theta, theta_before=theta_before,
                       problem=problem)

@@ -17,10 +17,11 @@ the learner (each written atomically):
 
 The success rate of a policy is :func:`pilco_casadi.learning.evaluation.success_rate` over ``rollouts`` fresh
 rollouts from the start distribution (not experience), with ``numpy.random.default_rng(10_000 + seed)`` for
-every policy of a run (the same start states for each). The learned trials' policies are judged in order until
-one is robust (success rate >= :data:`~pilco_casadi.learning.settings.ROBUST_RATE`), and the final policy always:
-``experience_to_robust_s`` is the experience up to the first learned trial whose policy is robust. A rate the
-learner recorded itself (a ``success_rate`` in a trial's record) is taken as it is.
+every policy of a run (the same start states for each). The learned trials' policies of the scenario's whole
+horizon (not those of the shorter trials of a horizon curriculum, which the learner does not judge either) are
+judged in order until one is robust (success rate >= :data:`~pilco_casadi.learning.settings.ROBUST_RATE`), and
+the final policy always: ``experience_to_robust_s`` is the experience up to the first learned trial whose policy
+is robust. A rate the learner recorded itself (a ``success_rate`` in a trial's record) is taken as it is.
 """
 
 from __future__ import annotations
@@ -216,7 +217,8 @@ def _learn(job: RunJob, out: Path, log: Any) -> tuple[list[TrialRecord], Any]:
 
 
 def _judge(job: RunJob, out: Path, records: list[TrialRecord], final_policy: Any) -> dict[int, float]:
-    """Success rates of the learned trials' policies, in order until one is robust, and of the final one."""
+    """Success rates of the learned trials' policies of the whole horizon, in order until one is robust, and of
+    the final one."""
     learned = [r for r in records if r.kind == "learned"]
     if job.rollouts == 0 or not learned:
         return {}
@@ -231,7 +233,7 @@ def _judge(job: RunJob, out: Path, records: list[TrialRecord], final_policy: Any
 
     for rec in learned[:-1]:
         path = out / f"prediction_{rec.index:02d}.npz"
-        if not path.is_file():
+        if not path.is_file() or (rec.horizon_steps or job.scenario.steps) < job.scenario.steps:
             continue
         with np.load(path, allow_pickle=False) as saved:
             theta = np.array(saved["theta"])

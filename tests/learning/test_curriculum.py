@@ -107,6 +107,16 @@ def test_each_learned_trial_predicts_and_runs_its_horizon_and_only_whole_trials_
     assert [t.success_rate is None for t in result.trials] == [True, True, True, False, False]
 
 
+def test_the_model_of_a_shorter_trial_rebuilt_from_its_run_predicts_that_trial_horizon(curriculum_run):
+    from pilco_casadi.learning.runs import trial_model
+
+    result, out = curriculum_run
+    rec = result.trials[1]
+    tm = trial_model(out, 1)
+    assert tm.problem.structure.T == rec.horizon_steps == 10
+    assert tm.problem.predict(tm.theta)["J"] == pytest.approx(rec.predicted_cost, rel=1e-9)
+
+
 def test_a_run_with_a_curriculum_resumed_after_a_kill_is_the_same_bit_for_bit(curriculum_run, tmp_path):
     result, _ = curriculum_run
     sc, st = _short_run()

@@ -108,6 +108,29 @@ def test_the_policies_are_judged_in_order_until_one_is_robust_and_the_final_one_
                               records, None) == {}
 
 
+def test_the_shorter_trials_of_a_horizon_curriculum_are_not_judged_but_a_final_one_is(monkeypatch, tmp_path):
+    sc = get_scenario("pendulum").replace(centres=4, horizon_start_s=0.5)
+    rng = np.random.default_rng(0)
+    for k in (1, 2, 3, 4):
+        np.savez(tmp_path / f"prediction_{k:02d}.npz", theta=rng.normal(size=sc.policy_object().size))
+    judged = []
+
+    class Evaluation:
+        rate = 0.95
+
+    def fake_success_rate(scenario, policy, generator, n):
+        judged.append(policy)
+        return Evaluation()
+
+    monkeypatch.setattr(task_module, "success_rate", fake_success_rate)
+    records = [_record(0, "random"), *[_record(k) for k in (1, 2, 3, 4)]]
+    for rec, steps in zip(records[1:], (5, 10, sc.steps, 5), strict=True):
+        rec.horizon_steps = steps  # the last as if the run ended before its horizon reached the scenario's
+    job = RunJob("r", "default", 7, str(tmp_path), sc, LearnSettings(seed=7), rollouts=5)
+    assert task_module._judge(job, tmp_path, records, "final") == {3: 0.95, 4: 0.95}
+    assert judged[-1] == "final"  # the final policy is what the run gives, so it is judged whatever its horizon
+
+
 def test_a_recorded_result_counts_only_for_the_same_scenario_settings_and_rollouts(tmp_path):
     sc = get_scenario("pendulum")
     job = RunJob("r", "default", 0, str(tmp_path), sc, LearnSettings(), rollouts=20)
