@@ -41,6 +41,8 @@ class TrialSummary:
     experience_s : float or None
         Total seconds of plant interaction at the end of this trial, all earlier trials included; when
         None it is the previous total plus ``duration``.
+    horizon_steps : int or None
+        Steps the trial's policy search predicted (a learner's record); None when not known.
     """
 
     duration: float | None
@@ -50,6 +52,7 @@ class TrialSummary:
     solved: bool = False
     random: bool = False
     experience_s: float | None = None
+    horizon_steps: int | None = None
 
 
 def _solved_from_costs(t: np.ndarray, c: np.ndarray, rule: tuple[float, float]) -> bool:
@@ -117,6 +120,7 @@ def _summarise(i: int, trial: Any, rule: tuple[float, float]) -> TrialSummary:
         solved=bool(solved),
         random=bool(rnd),
         experience_s=_optional_float(f"{name}.experience_s", experience),
+        horizon_steps=None if attr(trial, "horizon_steps") is None else int(attr(trial, "horizon_steps")),
     )
 
 
@@ -155,8 +159,8 @@ def plot_learning_curve(
         Each gives ``experience_s`` (total seconds at the end of the trial), ``duration`` (s) or
         ``times`` (whose span is the duration); ``actual_cost``, or ``times`` and ``costs`` (then the
         actual cost is the sum of the immediate costs of samples 1..N-1, matching a predicted sum over
-        t = 1..T); optionally ``predicted_cost``, ``predicted_cost_std``, ``solved`` and ``random`` (or
-        ``kind == "random"``). Without ``solved``, a trial with costs counts as solved when every
+        t = 1..T); optionally ``predicted_cost``, ``predicted_cost_std``, ``solved``, ``random`` (or
+        ``kind == "random"``) and ``horizon_steps``. Without ``solved``, a trial with costs counts as solved when every
         immediate cost in its last ``solved_window_s`` seconds, [t_end - solved_window_s, t_end], is
         below ``solved_cost``.
     path : str or Path, optional
@@ -172,7 +176,9 @@ def plot_learning_curve(
     matplotlib.figure.Figure
         One axes: x = cumulative experience (s), the actual cost per trial (line with markers, random
         trials hollow), the predicted cost (with +-2 std error bars when given), solved trials starred,
-        and a dotted vertical line at the experience of the first solved trial.
+        and a dotted vertical line at the experience of the first solved trial. Trials whose
+        ``horizon_steps`` is below the longest one of the run (the shorter trials of a horizon curriculum,
+        whose costs are sums over fewer steps) are ringed in grey and named in the legend.
     """
     if isinstance(trials, (str, bytes)) or not isinstance(trials, Sequence):
         raise InvalidArgumentError(f"trials: expected a sequence of trials, got {type(trials).__name__}")
@@ -204,6 +210,12 @@ def plot_learning_curve(
         if np.any(has_std):
             ax.errorbar(pe[has_std], pm[has_std], yerr=2 * ps[has_std], fmt="none", ecolor="C1", capsize=3,
                         label="predicted ±2 std")
+    horizons = np.array([-1 if r.horizon_steps is None else r.horizon_steps for r in rows])
+    short = (horizons >= 0) & (horizons < horizons.max())
+    if np.any(short):
+        ax.plot(exp[short], actual[short], "o", mfc="none", mec="0.5", ms=11, mew=1.2,
+                label=f"shorter horizon ({', '.join(str(h) for h in sorted(set(horizons[short])))} of "
+                      f"{horizons.max()} steps)")
     if np.any(solved):
         ax.plot(exp[solved], actual[solved], "*", color="C2", ms=14, mec="k", mew=0.6, zorder=5, label="solved")
         first = float(exp[np.argmax(solved)])

@@ -110,6 +110,19 @@ def test_plot_learning_curve_reads_learner_records_with_cumulative_experience() 
         P.plot_learning_curve([records[0], {**records[1], "experience_s": 3.0}])
 
 
+def test_plot_learning_curve_rings_the_shorter_trials_of_a_horizon_curriculum() -> None:
+    records = [{"kind": "random", "experience_s": 4.0, "actual_cost": 39.0, "horizon_steps": None},
+               {"kind": "learned", "experience_s": 6.0, "actual_cost": 15.0, "horizon_steps": 20},
+               {"kind": "learned", "experience_s": 9.0, "actual_cost": 22.0, "horizon_steps": 30},
+               {"kind": "learned", "experience_s": 13.0, "actual_cost": 8.0, "horizon_steps": 40},
+               {"kind": "learned", "experience_s": 17.0, "actual_cost": 5.0, "horizon_steps": 40}]
+    (ax,) = P.plot_learning_curve(records).get_axes()
+    lines = {ln.get_label(): ln for ln in ax.get_lines()}
+    np.testing.assert_array_equal(lines["shorter horizon (20, 30 of 40 steps)"].get_xdata(), [6.0, 9.0])
+    (ax,) = P.plot_learning_curve([{**r, "horizon_steps": None} for r in records]).get_axes()
+    assert not any(ln.get_label().startswith("shorter") for ln in ax.get_lines())  # one horizon: nothing ringed
+
+
 def test_plot_learning_curve_rejects_empty_and_incomplete_trials() -> None:
     with pytest.raises(ValueError, match="trials: expected at least one trial"):
         P.plot_learning_curve([])
