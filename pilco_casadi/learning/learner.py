@@ -442,6 +442,7 @@ class Learner:
         self._manifest = manifest
         self.saved_trials = ck.complete_trials
         self.records = [TrialRecord.from_dict(r) for r in ck.records]
+        self._check_horizons()
         self.trajectories = list(ck.trajectories)
         self.theta, self.log_hyp = ck.theta, ck.log_hyp
         self.rng = _checkpoint.generator_from_state(ck.rng_state)
@@ -450,6 +451,19 @@ class Learner:
         self._wall_before = _checkpoint.wall_before(ck, self.out)
         self.say(f"[{self.scenario.name}] resuming {self.out} after {ck.complete_trials} complete trial(s) of "
                  f"{self.n_total}" + (f"; the run had stopped: {self.stop_reason}" if self.stop_reason else ""))
+
+    def _check_horizons(self) -> None:
+        """Refuse a checkpoint whose learned trials' horizons are not those the scenario's curriculum gives
+        after the records before them (a run learned under another rule would continue differently)."""
+        end_costs: list[float | None] = []
+        for r in (r for r in self.records if r.kind == "learned"):
+            expected = self.scenario.horizon_steps(end_costs)
+            if r.horizon_steps is not None and r.horizon_steps != expected:  # None: GP-MPC, records before it
+                raise InvalidArgumentError(
+                    f"checkpoint: trial {r.index} predicted {r.horizon_steps} steps, but the scenario's horizon "
+                    f"curriculum gives {expected} after the trials before it; resume with the code the run was "
+                    f"learned with, or start a new run")
+            end_costs.append(r.predicted_end_cost)
 
     # -- the run -------------------------------------------------------------------------------------------
     @property

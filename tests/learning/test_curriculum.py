@@ -132,6 +132,19 @@ def test_a_run_with_a_curriculum_resumed_after_a_kill_is_the_same_bit_for_bit(cu
     np.testing.assert_array_equal(again.theta, result.theta)
 
 
+def test_a_resume_refuses_records_whose_horizons_the_curriculum_rule_no_longer_gives(monkeypatch, tmp_path):
+    sc, st = _short_run()
+    first = Learner(sc, st, tmp_path, log=None)
+    first.random_trial()
+    first.learned_trial()
+    first.learned_trial()
+    first.close()
+    monkeypatch.setattr(Scenario, "horizon_steps", lambda self, end_costs: 10)  # as if the rule had changed
+    with pytest.raises(InvalidArgumentError, match="trial 2 predicted 15 steps, but the scenario's horizon "
+                                                   "curriculum gives 10"):
+        learn(sc, st, tmp_path, log=None, resume=True)
+
+
 def test_without_a_curriculum_the_records_hold_the_scenario_horizon():
     sc, st = _short_run()
     st.trials = 1
