@@ -34,6 +34,7 @@ from _results import merge_entry  # noqa: E402
 
 from pilco_casadi.learning import handover as _handover  # noqa: E402
 from pilco_casadi.learning.evaluation import evaluation_generator, is_robust, success_rate  # noqa: E402
+from pilco_casadi.learning.learner import TrialRecord  # noqa: E402
 from pilco_casadi.learning.runs import read_run, trial_model  # noqa: E402
 from pilco_casadi.moments.horizon import controller_function  # noqa: E402
 
@@ -46,8 +47,8 @@ def judge_run(run: Path, rollouts: int, settings: _handover.HandoverSettings) ->
     records = ck.records
     trials = []
     for rec in records:
-        if rec["kind"] != "learned" or not (run / f"prediction_{rec['index']:02d}.npz").is_file() or (
-                rec.get("horizon_steps") or scenario.steps) < scenario.steps:  # a shorter trial of a curriculum
+        if rec["kind"] != "learned" or not (run / f"prediction_{rec['index']:02d}.npz").is_file() or not (
+                TrialRecord.from_dict(rec).whole_horizon(scenario.steps)):  # a shorter trial of a curriculum
             continue
         tm = trial_model(run, rec["index"])
         plain = controller_function(tm.structure, tm.theta, scenario.u_max)

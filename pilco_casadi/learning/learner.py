@@ -163,6 +163,11 @@ class TrialRecord:
                                  else "kept" if message.startswith("skipped") else "previous")
         return cls(**d)
 
+    def whole_horizon(self, steps: int) -> bool:
+        """Whether the trial's policy search predicted the scenario's whole horizon of ``steps`` steps (not a
+        shorter trial of a horizon curriculum); True for records without ``horizon_steps``."""
+        return self.horizon_steps is None or self.horizon_steps >= steps
+
 
 @dataclass
 class LearningResult:
@@ -550,7 +555,7 @@ class Learner:
                            handover=handover_info, horizon_steps=steps,
                            predicted_end_cost=_finite_or_none(pred["cost_mean"][-1]))
         self._save_learned_files(rec, pred, gp)
-        if steps == self.scenario.steps:  # a shorter trial's policy was searched for the start of a trial alone
+        if rec.whole_horizon(self.scenario.steps):  # a shorter trial's policy was searched for its start alone
             self._evaluate(rec)
         if self.settings.stop_when_solved:
             self.stop_reason = self._stop_when_solved(rec)

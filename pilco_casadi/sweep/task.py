@@ -233,7 +233,7 @@ def _judge(job: RunJob, out: Path, records: list[TrialRecord], final_policy: Any
 
     for rec in learned[:-1]:
         path = out / f"prediction_{rec.index:02d}.npz"
-        if not path.is_file() or (rec.horizon_steps or job.scenario.steps) < job.scenario.steps:
+        if not path.is_file() or not rec.whole_horizon(job.scenario.steps):
             continue
         with np.load(path, allow_pickle=False) as saved:
             theta = np.array(saved["theta"])
