@@ -204,7 +204,7 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
     changes = {key: getattr(args, key) for key in ("random_trials", "centres", "start_spread")
                if getattr(args, key) is not None}  # options that are fields of the scenario
     if args.horizon_start is not None:
-        changes["horizon_start_s"] = None if args.horizon_start == "off" else float(args.horizon_start)
+        changes["horizon_start_s"] = None if args.horizon_start == "off" else args.horizon_start
     if changes:
         scenario = scenario.replace(**changes)
     search = PolicySearchSettings(
@@ -230,14 +230,14 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
     return scenario, settings
 
 
-def _seconds_or_off(text: str) -> str:
-    """``--horizon-start``: "off" or a number of seconds (checked by the scenario)."""
-    if text != "off":
-        try:
-            float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number of seconds or 'off', got {text!r}") from None
-    return text
+def _seconds_or_off(text: str) -> float | str:
+    """``--horizon-start``: "off", or a number of seconds as a float (its range is checked by the scenario)."""
+    if text == "off":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds or 'off', got {text!r}") from None
 
 
 def _interrupted(out: str) -> str:
