@@ -23,6 +23,7 @@ import json
 import math
 import numbers
 import typing
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -283,6 +284,42 @@ class LearnSettings:
             raise InvalidArgumentError(f"client: expected None, a scheduler address or a distributed.Client, "
                                        f"got {type(self.client).__name__}")
 
+    def with_changes(self, changes: Mapping[str, Any] | Iterable[tuple[str, Any]], where: str = "") -> LearnSettings:
+        """A copy with some settings changed by key, validated.
+
+        Parameters
+        ----------
+        changes : key -> value, or (key, value) pairs in order; a key is a field of the settings tree, dotted
+            for its branches (``trials``, ``starts.n``, ``search.max_iter``, ``handover.mode``, ...; not
+            ``client``, which says where searches run, not what a run computes). ``handover.*`` keys are
+            applied first, so a change to ``controller = "mpc"`` may come with ``handover.mode = "off"`` in
+            either order.
+        where : prefix of the key in error messages (``"--set "``, ``"learn_defaults."``)
+
+        Returns
+        -------
+        LearnSettings
+
+        Raises
+        ------
+        InvalidArgumentError
+            ``<where><key>=<value>: ...`` naming an unknown key (with the known ones) or why the value is
+            refused.
+        """
+        items = list(changes.items()) if isinstance(changes, Mapping) else list(changes)
+        settings = self
+        for key, value in sorted(items, key=lambda change: not str(change[0]).startswith("handover.")):
+            try:
+                if not isinstance(key, str) or not key:
+                    raise InvalidArgumentError("expected a key of the settings, such as starts.n")
+                settings = _replace_path(settings, key.split("."), key)(value)
+            except (InvalidArgumentError, TypeError, ValueError) as exc:
+                raise InvalidArgumentError(f"{where}{key}={json.dumps(_plain(value))}: {exc}") from exc
+        if settings is self:
+            settings = dataclasses.replace(self)
+        settings.validate()
+        return settings
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable nested dictionary (the layout stored in checkpoints).
 
@@ -329,6 +366,37 @@ class LearnSettings:
         if "gp" in d:  # the layout before the settings tree: the full GP's training settings
             d.setdefault("model", {})["full"] = d.pop("gp")
         return _build(cls, d, "settings")
+
+
+def _fields(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls) if f.init}
+
+
+_NOT_CHANGED = ("client",)
+"""Fields of :class:`LearnSettings` that :meth:`LearnSettings.with_changes` does not change: where searches run
+is not a setting of what a run computes."""
+
+
+def _replace_path(obj: Any, path: list[str], key: str) -> Any:
+    """A function value -> a copy of ``obj`` with the field at ``path`` set to value (dataclasses all the way)."""
+    head, rest = path[0], path[1:]
+    if (isinstance(obj, type) or not dataclasses.is_dataclass(obj) or head not in _fields(type(obj))
+            or head in _NOT_CHANGED):
+        known = sorted(_fields(type(obj)) - set(_NOT_CHANGED)) if dataclasses.is_dataclass(obj) else []
+        where = "" if obj.__class__ is LearnSettings else f" of {obj.__class__.__name__}"
+        raise InvalidArgumentError(f"unknown key{where}; known keys are {known}")
+    if not rest:
+        if dataclasses.is_dataclass(getattr(obj, head)):
+            raise InvalidArgumentError(f"a branch of the settings, not a value; give one of its keys, such as "
+                                       f"{key}.{sorted(_fields(type(getattr(obj, head))))[0]}")
+        return lambda value: _replace(obj, head, value)
+    inner = _replace_path(getattr(obj, head), rest, key)
+    return lambda value: _replace(obj, head, inner(value))
+
+
+def _replace(obj: Any, name: str, value: Any) -> Any:
+    """``dataclasses.replace(obj, name=value)`` (validated by the dataclass)."""
+    return dataclasses.replace(obj, **{name: value})
 
 
 def _build(cls: type, data: Any, path: str) -> Any:

@@ -233,47 +233,27 @@ def apply_setting(scenario: Scenario, base: LearnSettings, setting: Setting) -> 
     InvalidArgumentError
         ``--set KEY=VALUE: ...`` naming an unknown key (with the known ones) or why the value is refused.
     """
-    # the hand-over first: a setting of GP-MPC (controller = "mpc") needs it off before the controller changes
-    for key, value in sorted(setting.changes, key=lambda change: not change[0].startswith("handover.")):
+    learn: list[tuple[str, Any]] = []
+    for key, value in setting.changes:
         if key in _NOT_SETTINGS:
             raise InvalidArgumentError(f"--set {key}: not a setting of a sweep ({_NOT_SETTINGS[key]})")
         path = key.split(".")
-        try:
-            if path[0] == "scenario" or (path[0] not in _fields(LearnSettings) and path[0] in _fields(Scenario)):
-                field_name = path[-1] if path[0] == "scenario" else path[0]
+        if path[0] == "scenario" or (path[0] not in _fields(LearnSettings) and path[0] in _fields(Scenario)):
+            field_name = path[-1] if path[0] == "scenario" else path[0]
+            try:
                 if len(path) > (2 if path[0] == "scenario" else 1) or field_name not in _fields(Scenario):
                     raise InvalidArgumentError(f"unknown scenario key; known keys are {sorted(_fields(Scenario))}")
                 scenario = scenario.replace(**{field_name: value})
-            else:
-                base = _replace_path(base, path, key)(value)
-        except (InvalidArgumentError, TypeError, ValueError) as exc:
-            raise InvalidArgumentError(f"--set {key}={json.dumps(value)}: {exc}") from exc
-    base.validate()
-    return scenario, base
+            except (InvalidArgumentError, TypeError, ValueError) as exc:
+                raise InvalidArgumentError(f"--set {key}={json.dumps(value)}: {exc}") from exc
+        elif path[0] not in _fields(LearnSettings):
+            known = sorted(_fields(LearnSettings) - set(_NOT_SETTINGS))
+            raise InvalidArgumentError(f"--set {key}={json.dumps(value)}: unknown key; known keys are {known}; or a "
+                                       f"scenario key")
+        else:
+            learn.append((key, value))
+    return scenario, base.with_changes(learn, where="--set ")
 
 
 def _fields(cls: type) -> set[str]:
     return {f.name for f in dataclasses.fields(cls) if f.init}
-
-
-def _replace_path(obj: Any, path: list[str], key: str) -> Any:
-    """A function value -> a copy of ``obj`` with the field at ``path`` set to value (dataclasses all the way)."""
-    head, rest = path[0], path[1:]
-    if (isinstance(obj, type) or not dataclasses.is_dataclass(obj) or head not in _fields(type(obj))
-            or head in _NOT_SETTINGS):
-        known = sorted(_fields(type(obj)) - set(_NOT_SETTINGS)) if dataclasses.is_dataclass(obj) else []
-        where = "" if obj.__class__ is LearnSettings else f" of {obj.__class__.__name__}"
-        extra = "; or a scenario key" if obj.__class__ is LearnSettings else ""
-        raise InvalidArgumentError(f"unknown key{where}; known keys are {known}{extra}")
-    if not rest:
-        if dataclasses.is_dataclass(getattr(obj, head)):
-            raise InvalidArgumentError(f"a branch of the settings, not a value; give one of its keys, such as "
-                                       f"{key}.{sorted(_fields(type(getattr(obj, head))))[0]}")
-        return lambda value: _replace(obj, head, value)
-    inner = _replace_path(getattr(obj, head), rest, key)
-    return lambda value: _replace(obj, head, inner(value))
-
-
-def _replace(obj: Any, name: str, value: Any) -> Any:
-    """``dataclasses.replace(obj, name=value)`` (validated by the dataclass)."""
-    return dataclasses.replace(obj, **{name: value})

@@ -64,3 +64,20 @@ def test_numpy_numbers_are_settings_too_and_become_plain_values():
     assert StallSettings(trials=np.int64(3), tolerance=np.int64(1)).tolerance == 1.0
     settings = LearnSettings(seed=np.int64(4), search=search, plant=plant)
     assert LearnSettings.from_dict(settings.to_dict()).to_dict() == settings.to_dict()
+
+
+def test_settings_change_by_key_in_order_with_the_hand_over_first():
+    from pilco_casadi.learning.handover import HandoverSettings
+
+    base = LearnSettings(handover=HandoverSettings(mode="lqr"))
+    mpc = base.with_changes([("controller", "mpc"), ("handover.mode", "off")])
+    assert (mpc.controller, mpc.handover.mode) == ("mpc", "off")
+    assert base.with_changes({"starts.n": 2, "search.max_iter": 40}).to_dict() == LearnSettings.from_dict(
+        {**base.to_dict(), "starts": {"n": 2, "perturbation": 0.1},
+         "search": {**base.to_dict()["search"], "max_iter": 40}}).to_dict()
+    assert base.controller == "policy" and base.starts.n == 1  # a copy; the original is untouched
+    assert base.with_changes({}) == base and base.with_changes({}) is not base
+    with pytest.raises(InvalidArgumentError, match=r"^client=\"tcp://a:1\": unknown key; known keys are"):
+        base.with_changes({"client": "tcp://a:1"})
+    with pytest.raises(InvalidArgumentError, match=r"^--set starts\.m=2: unknown key of StartSettings"):
+        base.with_changes({"starts.m": 2}, where="--set ")
