@@ -34,10 +34,12 @@ Usage::
     python3 benchmarks/learning.py cartpole --seeds 0 1 2 3 4 5 6 7 8 9 --workers 2 --compare-serial \
         --defaults paper
     python3 benchmarks/learning.py --table cartpole-learn cartpole-hardware-learn
+    python3 benchmarks/learning.py --pool cartpole-hardware-learn-starts2 cartpole-hardware-learn-seeds30-starts2
 
 The result key of an entry is ``<scenario>-learn<tag>`` for ``--defaults learn`` and ``<scenario><tag>`` for
 ``--defaults paper``; ``--table KEY ...`` prints the entries' rows as a Markdown table (the README's) and runs
-nothing. The run folders are ``RUNS/<scenario>-learn<tag>-seed<S>`` and ``RUNS/<scenario><tag>-seed<S>``
+nothing; ``--pool KEY ...`` prints one line of figures over the runs of several entries together. The run
+folders are ``RUNS/<scenario>-learn<tag>-seed<S>`` and ``RUNS/<scenario><tag>-seed<S>``
 (``--runs``, default ``runs/benchmark``); a folder that
 holds a finished run of the same settings is taken as it is, and an interrupted one continues from its last
 complete trial (the same command again continues a benchmark that was stopped). ``--scheduler ADDRESS`` runs the
@@ -309,6 +311,28 @@ def table(keys: list[str], data: dict) -> str:
     return "\n".join(lines)
 
 
+def pooled(keys: list[str], data: dict, min_success: float = 0.95) -> str:
+    """One line of figures over all runs of the entries ``keys`` together (entries of one setting on several seed
+    ranges): runs, robust runs, robust runs whose final policy reaches ``min_success`` over the held-out rollouts,
+    the mean held-out success over all runs (a run without a final policy counts 0), the median experience to a
+    robust policy and the median wall time."""
+    runs = []
+    for key in keys:
+        if key not in data:
+            raise SystemExit(f"--pool: no entry {key!r} in learning.json; it has {sorted(data)}")
+        runs += data[key]["runs"]
+    robust = [r for r in runs if r.get("experience_to_robust_s") is not None]
+    held = [r.get("held_out_success_20") or 0.0 for r in runs]
+    good = [r for r in robust if (r.get("held_out_success_20") or 0.0) >= min_success]
+    wall = [r["wall_s"] for r in runs if r["wall_s"] is not None]
+    exp = [r["experience_to_robust_s"] for r in robust]
+    seeds = sorted(r["seed"] for r in runs)
+    return (f"{len(runs)} runs (seeds {seeds[0]}-{seeds[-1]}): {len(robust)} robust, {len(good)} of them at least "
+            f"{min_success:g} held out; mean held-out success {statistics.mean(held):.3f}; median experience to "
+            f"robust {_s(statistics.median(exp)) if exp else '-'}; median wall time "
+            + (f"{statistics.median(wall):.0f} s" if wall else "-"))
+
+
 def _same_trials(a: Path, b: Path) -> bool:
     x, y = ckpt.read_checkpoint(a), ckpt.read_checkpoint(b)
     return x.complete_trials == y.complete_trials and x.rng_state == y.rng_state and np.array_equal(
@@ -378,6 +402,9 @@ def main() -> None:
                     help="a setting of every run, as `pilco-casadi sweep --set` (one value); use with --tag")
     ap.add_argument("--table", nargs="+", metavar="KEY", default=None,
                     help="print the Markdown table of these entries of learning.json and run nothing")
+    ap.add_argument("--pool", nargs="+", metavar="KEY", default=None,
+                    help="print one line of figures over all runs of these entries of learning.json together (one "
+                    "setting measured on several seed ranges) and run nothing")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--trials", type=int, default=None, help="learned trials per run (default: the scenario's)")
     ap.add_argument("--centres", type=int, default=None)
@@ -399,11 +426,12 @@ def main() -> None:
                     "sweep on --workers workers (-> results/sweep_<scenario>.json)")
     ap.add_argument("--tag", default="", help="suffix of the result key and the run folders, e.g. '-ipopt'")
     args = ap.parse_args()
-    if args.table:
-        print(table(args.table, json.loads((RESULTS / "learning.json").read_text())))
+    if args.table or args.pool:
+        data = json.loads((RESULTS / "learning.json").read_text())
+        print(table(args.table, data) if args.table else pooled(args.pool, data))
         return
     if not args.scenarios:
-        ap.error("give at least one scenario (or --table KEY ...)")
+        ap.error("give at least one scenario (or --table KEY ... or --pool KEY ...)")
     RESULTS.mkdir(parents=True, exist_ok=True)
     for name in args.scenarios:
         (compare_serial if args.compare_serial else benchmark)(name, args)
