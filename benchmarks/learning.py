@@ -3,10 +3,11 @@
 Two sets of settings (``--defaults``): ``learn``, those of ``pilco-casadi learn SCENARIO --stop-when-solved``
 (every learned policy judged over 20 fresh rollouts, the run stopped at its first robust one, the LQR hand-over,
 restarts after 3 stuck trials: :func:`pilco_casadi.cli.learn_defaults`; the scenario's own search settings, such as
-the cart-pole's wider start of the search, ``start_spread``), the default, and ``paper``, the paper's Algorithm 1
-(the policies judged after the run, stopped at the first solved trial, the search predicting from the scenario's
-S0 itself). ``--set KEY=VALUE`` changes a setting as in ``pilco-casadi sweep`` (``--set starts.n=2``); give such
-runs a ``--tag``.
+the cart-pole's wider start of the search, ``start_spread``, and its own learn defaults, ``Scenario.learn_defaults``,
+two searches per trial for ``cartpole-hardware``), the default, and ``paper``, the paper's Algorithm 1 (the
+policies judged after the run, stopped at the first solved trial, the search predicting from the scenario's S0
+itself, one search per trial). ``--set KEY=VALUE`` changes a setting as in ``pilco-casadi sweep`` (``--set
+starts.n=2``); give such runs a ``--tag``.
 
 For every scenario and seed: solved or not, experience to solve and to robust success (s of plant interaction up
 to the first solved trial, and up to the first learned trial whose policy solves at least 90 % of 20 fresh
@@ -146,8 +147,13 @@ def key_of(name: str, args: argparse.Namespace) -> str:
     return name + ("-learn" if args.defaults == "learn" else "") + args.tag
 
 
-def base_of(args: argparse.Namespace) -> LearnSettings:
-    return learn_defaults(ROLLOUTS) if args.defaults == "learn" else LearnSettings()
+def spec_of(name: str, args: argparse.Namespace, out: Path) -> SweepSpec:
+    """The sweep of the entry's runs into ``out``: from the learn command's defaults with the scenario's own
+    (``Scenario.learn_defaults``) for ``--defaults learn``, from the paper's for ``--defaults paper``."""
+    learn = args.defaults == "learn"
+    return SweepSpec([name], list(args.seeds), [setting_of(args)], out,
+                     base=learn_defaults(ROLLOUTS) if learn else LearnSettings(), rollouts=ROLLOUTS,
+                     scenario_defaults=learn)
 
 
 def held_out_success(run: RunSpec) -> float | None:
@@ -259,7 +265,7 @@ def calibration_plot(name: str, run_dir: Path) -> Path | None:
 
 
 def benchmark(name: str, args: argparse.Namespace) -> None:
-    spec = SweepSpec([name], list(args.seeds), [setting_of(args)], args.runs, base=base_of(args), rollouts=ROLLOUTS)
+    spec = spec_of(name, args, Path(args.runs))
     result = run_sweep(spec, scheduler=args.scheduler, workers=None if args.scheduler else args.workers,
                        log=None if args.quiet else sys.stdout)
     if result.failed:
@@ -363,8 +369,7 @@ def compare_serial(name: str, args: argparse.Namespace) -> None:
     """The same runs one after another in this process, then as a sweep on ``args.workers`` workers."""
     root = Path(args.runs) / f"compare-{name}{args.tag}"
     shutil.rmtree(root, ignore_errors=True)
-    serial_spec = SweepSpec([name], list(args.seeds), [setting_of(args)], root / "serial", base=base_of(args))
-    sweep_spec = SweepSpec([name], list(args.seeds), [setting_of(args)], root / "sweep", base=base_of(args))
+    serial_spec, sweep_spec = spec_of(name, args, root / "serial"), spec_of(name, args, root / "sweep")
     load_before = os.getloadavg()
     t0 = time.perf_counter()
     serial_rows = []

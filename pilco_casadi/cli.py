@@ -50,17 +50,19 @@ from __future__ import annotations
 
 import argparse
 import errno
+import json
 import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from pilco_casadi.errors import InvalidArgumentError, PilcoError  # noqa: E402 (after the thread setting)
 
 if TYPE_CHECKING:
+    from pilco_casadi.learning.scenarios import Scenario
     from pilco_casadi.learning.settings import LearnSettings
 
 __all__ = ["build_parser", "main", "SUBCOMMANDS", "error_line", "learn_defaults"]
@@ -144,6 +146,14 @@ _LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "start_sprea
                       "horizon_start")
 
 
+_LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.method", "optimizer"),
+                          ("search.max_iter", "max_iter"), ("search.max_time_s", "max_search_time"),
+                          ("search.constraints", "constraints"), ("on_plant_failure", "on_plant_failure"),
+                          ("stall.trials", "stall_trials"), ("stall.mode", "stall_mode"),
+                          ("evaluation.rollouts", "evaluate"), ("starts.n", "starts"), ("handover.mode", "handover"),
+                          ("controller", "controller"), ("mpc.horizon", "mpc_horizon"))
+"""(settings key, option) of the learn command's options that set one setting each, when given."""
+
 EVALUATE_ROLLOUTS = 20
 """Fresh rollouts judging each learned trial's policy in ``pilco-casadi learn`` (``--evaluate``): the number in
 the definition of a robust policy."""
@@ -172,14 +182,9 @@ pendubot run from a predicted cost of 26.6 back to 36 (README)."""
 
 def _learn_settings(args: argparse.Namespace) -> tuple:
     """The scenario and settings of a learn command: from the options, or from the checkpoint resumed."""
-    from pilco_casadi.learning import LearnSettings, StallSettings, read_run
+    from pilco_casadi.learning import read_run
     from pilco_casadi.learning.checkpoint import has_checkpoint
-    from pilco_casadi.learning.handover import HandoverSettings
-    from pilco_casadi.learning.mpc import MPCSettings
     from pilco_casadi.learning.scenarios import get_scenario
-    from pilco_casadi.learning.search import PolicySearchSettings
-    from pilco_casadi.learning.settings import EvaluationSettings, StartSettings
-    from pilco_casadi.moments.compiled import CompileSettings
 
     if args.scenario is None:
         # scenario and settings come from the checkpoint of the run being resumed
@@ -207,27 +212,38 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         changes["horizon_start_s"] = None if args.horizon_start == "off" else args.horizon_start
     if changes:
         scenario = scenario.replace(**changes)
-    search = PolicySearchSettings(
-        method=args.optimizer or "lbfgs",
-        max_iter=150 if args.max_iter is None else args.max_iter,
-        max_time_s=600.0 if args.max_search_time is None else args.max_search_time,
-        constraints=args.constraints or "enforce",
-    )
-    settings = LearnSettings(seed=0 if args.seed is None else args.seed, trials=args.trials, search=search,
-                             stop_when_solved=args.stop_when_solved,
-                             on_plant_failure=args.on_plant_failure or "continue",
-                             stall=StallSettings(trials=STALL_TRIALS if args.stall_trials is None
-                                                 else args.stall_trials, mode=args.stall_mode or STALL_MODE),
-                             compile=CompileSettings(enabled=not args.no_compile),
-                             evaluation=EvaluationSettings(rollouts=EVALUATE_ROLLOUTS if args.evaluate is None
-                                                           else args.evaluate),
-                             starts=StartSettings(n=1 if args.starts is None else args.starts),
-                             # a GP-MPC run has no searched policy to hand over from: its default is off
-                             handover=HandoverSettings(mode=args.handover or (
-                                 "off" if args.controller == "mpc" else HANDOVER)),
-                             controller=args.controller or "policy",
-                             mpc=MPCSettings(**({} if args.mpc_horizon is None else {"horizon": args.mpc_horizon})))
+    # the learn command's defaults with the scenario's own (Scenario.learn_defaults), then the options given
+    settings = learn_defaults(EVALUATE_ROLLOUTS, scenario)
+    for key, option, value in sorted(_option_settings(args), key=lambda o: not o[0].startswith("handover.")):
+        try:
+            settings = settings.with_changes({key: value})
+        except InvalidArgumentError as exc:  # named by the option, with the setting's own reason
+            raise InvalidArgumentError(f"--{option.replace('_', '-')} {value}: {exc.__cause__ or exc}") from None
     return scenario, settings
+
+
+def _option_settings(args: argparse.Namespace) -> list[tuple[str, str, Any]]:
+    """(settings key, option, value) of each setting the learn command's options give."""
+    options = [(key, option, getattr(args, option)) for key, option in _LEARN_SETTING_OPTIONS
+               if getattr(args, option) is not None]
+    if args.controller == "mpc" and args.handover is None:
+        options.insert(0, ("handover.mode", "controller", "off"))  # GP-MPC has no searched policy to hand over from
+    options += [("stop_when_solved", "stop_when_solved", True)] * bool(args.stop_when_solved)
+    options += [("compile.enabled", "no_compile", False)] * bool(args.no_compile)
+    return options
+
+
+def _scenario_defaults_line(args: argparse.Namespace, scenario: Scenario) -> str | None:
+    """The line naming the scenario's learn defaults that no option replaced (None when there are none)."""
+    if args.scenario is None:
+        return None  # a resume of the checkpoint's settings
+    given = {key for key, _, _ in _option_settings(args)}
+    kept = {k: v for k, v in scenario.learn_defaults.items() if k not in given}
+    if not kept:
+        return None
+    return (f"{scenario.name}: " + ", ".join(f"{k}={json.dumps(v)}" for k, v in kept.items())
+            + " from the scenario's learn defaults (an option of the command replaces " + ("it)" if len(kept) == 1
+                                                                                         else "them)"))
 
 
 def _seconds_or_off(text: str) -> float | str:
@@ -268,6 +284,9 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     _folder_arg("--out", args.out)
     scenario, settings = _learn_settings(args)
     out = args.resume or args.out or f"runs/{scenario.name}-seed{settings.seed}"
+    line = _scenario_defaults_line(args, scenario)
+    if line:
+        print(line, flush=True)
     try:
         learner = Learner(scenario, settings, out, resume=args.resume is not None, overwrite=args.overwrite)
         result = learner.run()
@@ -330,7 +349,8 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    f"experience (default {EVALUATE_ROLLOUTS}; 0: no evaluation, the paper's Algorithm 1)")
     p.add_argument("--starts", type=int, default=None, metavar="N",
                    help="policy searches per learned trial from different starts, the best predicted one kept, "
-                   "run in parallel local processes (default 1, the paper's Algorithm 1)")
+                   "run in parallel local processes (default: the scenario's learn defaults, 2 for "
+                   "cartpole-hardware; 1 elsewhere, the paper's Algorithm 1)")
     p.add_argument("--horizon-start", type=_seconds_or_off, default=None, metavar="S",
                    help="a horizon curriculum: the first learned trial predicts and runs S seconds, and the horizon "
                    "grows to the scenario's by the scenario's rule (Scenario.horizon_start_s; its other fields "
@@ -450,25 +470,36 @@ def _add_export(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_export)
 
 
-def learn_defaults(rollouts: int = EVALUATE_ROLLOUTS) -> LearnSettings:
+def learn_defaults(rollouts: int = EVALUATE_ROLLOUTS, scenario: Scenario | None = None) -> LearnSettings:
     """The settings of ``pilco-casadi learn SCENARIO`` without options, apart from its seed and
     ``--stop-when-solved``: every learned policy judged over ``rollouts`` fresh rollouts, the hand-over
-    (:data:`HANDOVER`) and restarts on a stall (:data:`STALL_TRIALS`, :data:`STALL_MODE`). A sweep's runs start
+    (:data:`HANDOVER`) and restarts on a stall (:data:`STALL_TRIALS`, :data:`STALL_MODE`), then the scenario's own
+    changes to them (``Scenario.learn_defaults``; ``starts.n = 2`` for ``cartpole-hardware``). A sweep's runs start
     from them, and ``benchmarks/learning.py`` measures them.
 
     Parameters
     ----------
     rollouts : fresh rollouts per judged policy (0: none judged)
+    scenario : the scenario whose ``learn_defaults`` apply; None for the defaults of every scenario
 
     Returns
     -------
     LearnSettings
+
+    Raises
+    ------
+    InvalidArgumentError
+        On a key or value of the scenario's ``learn_defaults`` that the settings refuse, naming it.
     """
     from pilco_casadi.learning.handover import HandoverSettings
     from pilco_casadi.learning.settings import EvaluationSettings, LearnSettings, StallSettings
 
-    return LearnSettings(evaluation=EvaluationSettings(rollouts=rollouts), handover=HandoverSettings(mode=HANDOVER),
-                         stall=StallSettings(trials=STALL_TRIALS, mode=STALL_MODE))
+    settings = LearnSettings(evaluation=EvaluationSettings(rollouts=rollouts),
+                             handover=HandoverSettings(mode=HANDOVER),
+                             stall=StallSettings(trials=STALL_TRIALS, mode=STALL_MODE))
+    if scenario is None or not scenario.learn_defaults:
+        return settings
+    return settings.with_changes(scenario.learn_defaults, where=f"{scenario.name}: learn_defaults.")
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -477,10 +508,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         options = list(args.set or []) + (["stop_when_solved=true"] if args.stop_when_solved else [])
         # as `pilco-casadi learn`: every learned trial's policy judged over the fresh rollouts during the run, the
-        # hand-over and the restarts on a stall of its defaults (--set changes them)
+        # hand-over and the restarts on a stall of its defaults, and each scenario's own (--set changes them)
         base = learn_defaults(args.rollouts)
         spec = SweepSpec(list(args.scenarios), parse_seeds(args.seeds), parse_settings(options), args.out,
-                         base=base, rollouts=args.rollouts)
+                         base=base, rollouts=args.rollouts, scenario_defaults=True)
         result = run_sweep(spec, scheduler=args.scheduler, workers=args.workers, timeout_s=args.connect_timeout)
     except (PilcoError, ValueError, FileNotFoundError) as exc:
         print(f"pilco-casadi sweep: {exc}", file=sys.stderr)

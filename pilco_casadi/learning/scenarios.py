@@ -36,6 +36,11 @@ tables (format in :mod:`pilco_casadi.learning.constraints`)::
     upper = 0.5
     delta = 0.05
 
+and defaults of the learn command for the scenario, in the keys of ``--set`` (``Scenario.learn_defaults``)::
+
+    [learn_defaults]
+    starts.n = 2                     # two policy searches per learned trial unless --starts says otherwise
+
 When ``fmu`` names a built-in model (``fmu = "pendulum"``), ``[cost]`` may give ``width`` alone: the tip
 map and the upright target then come from the model's geometry with the scenario's ``parameters`` (a
 ``target`` given beside it replaces the upright one).
@@ -44,6 +49,7 @@ map and the upright target then come from the model's geometry with the scenario
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 from collections.abc import Mapping
@@ -149,6 +155,45 @@ def _choice(key: str, value: Any, options: dict[str, Any]) -> str:
     return value
 
 
+_NOT_LEARN_DEFAULTS = {"seed": "a run's seed is its own", "client": "it says where searches run, not what a run "
+                       "computes"}
+
+
+def _learn_defaults(value: Any) -> dict[str, Any]:
+    """``learn_defaults``: a mapping of dotted settings keys to JSON values; nested mappings (a TOML table's
+    dotted keys, ``starts.n = 2``) are flattened to dotted keys. The keys themselves are checked against the
+    settings tree where they are applied."""
+    if not isinstance(value, Mapping):
+        raise InvalidArgumentError(f"learn_defaults: expected a table of settings keys, such as "
+                                   f"{{\"starts.n\": 2}}, got {type(value).__name__}")
+    flat: dict[str, Any] = {}
+
+    def walk(table: Mapping, prefix: str) -> None:
+        for key, item in table.items():
+            if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
+                raise InvalidArgumentError(f"learn_defaults: expected keys of the settings such as starts.n, "
+                                           f"got {prefix}{key!r}")
+            if isinstance(item, Mapping):
+                walk(item, f"{prefix}{key}.")
+                continue
+            name = prefix + key
+            if name.split(".")[0] in _NOT_LEARN_DEFAULTS:
+                raise InvalidArgumentError(f"learn_defaults.{name}: not a default of a scenario "
+                                           f"({_NOT_LEARN_DEFAULTS[name.split('.')[0]]})")
+            if name in flat:
+                raise InvalidArgumentError(f"learn_defaults.{name}: given twice")
+            try:
+                item = json.loads(json.dumps(item.tolist() if isinstance(item, (np.ndarray, np.generic)) else item,
+                                             allow_nan=False))
+            except (TypeError, ValueError):
+                raise InvalidArgumentError(f"learn_defaults.{name}: expected a number, text, true/false or a list "
+                                           f"of them, got {item!r}") from None
+            flat[name] = item
+
+    walk(value, "")
+    return flat
+
+
 def _parameters(value: Any) -> dict[str, float]:
     """``parameters``: FMU parameter name -> finite number (a float)."""
     if not isinstance(value, Mapping):
@@ -235,6 +280,15 @@ class Scenario:
     constraints : state constraints held with a probability at every predicted step
         (:class:`~pilco_casadi.learning.constraints.StateConstraint`; ``[[constraints]]`` tables in TOML); the
         policy search holds them (``PolicySearchSettings.constraints``)
+    learn_defaults : changes to the defaults of ``pilco-casadi learn`` (and of ``pilco-casadi sweep`` and
+        ``benchmarks/learning.py``) for this scenario, by key of the settings tree as in ``--set``:
+        ``{"starts.n": 2}`` gives the scenario two policy searches per learned trial unless a command's option
+        says otherwise (a ``[learn_defaults]`` table in TOML, ``starts.n = 2``). They are recommendations that
+        the scenario's measurements support, not part of the learning problem: the library's own
+        :class:`~pilco_casadi.learning.settings.LearnSettings` ignore them, and :meth:`to_dict` (what a
+        checkpoint stores) leaves them out, since a run stores the settings they gave. The keys are checked
+        when a command applies them (:meth:`LearnSettings.with_changes
+        <pilco_casadi.learning.settings.LearnSettings.with_changes>`)
     """
 
     name: str
@@ -268,6 +322,7 @@ class Scenario:
     policy: str = "rbf"
     cost_kind: str = "saturating"
     constraints: list[StateConstraint] = field(default_factory=list)
+    learn_defaults: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.name = _file_name("name", self.name)
@@ -317,6 +372,7 @@ class Scenario:
                                        f"{type(self.constraints).__name__}")
         self.constraints = [StateConstraint.from_value(c, f"constraints[{k}]") for k, c in enumerate(self.constraints)]
         constraint_sides(self.constraints, self.state)  # every constrained state is one of the scenario's
+        self.learn_defaults = _learn_defaults(self.learn_defaults)
 
     def _check_times(self) -> None:
         """``dt`` and ``duration_s``: positive finite seconds, at least one and at most :data:`MAX_STEPS` steps."""
@@ -386,9 +442,10 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-serialisable dictionary of the scenario."""
+        """Plain JSON-serialisable dictionary of the learning problem (what a checkpoint stores): every field
+        but ``learn_defaults``, whose effect a run stores in its settings."""
         d = dataclasses.asdict(self)
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items() if k != "learn_defaults"}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Scenario:
@@ -527,6 +584,11 @@ def _cartpole_hardware() -> Scenario:
     N = 15 learned trials, as there. Unlike there, the policy search predicts from S0 itself: with this cost
     width, no measured seed was solved from a wider start (seeds 20-22 from 4 S0 in their 15 learned trials, seed
     20 from 2 S0 in the 14 it ran before it was stopped; the README's figures).
+
+    The learn command makes two policy searches per learned trial here (``learn_defaults``, ``starts.n = 2``):
+    over seeds 20-59, 37 of 40 runs ended robust with two against 33 of 40 with one (on the tuning seeds 20-29,
+    10 of 10 against 9 of 10), after a median of 15-17.5 s of experience against 16.25-22.5 s (the README's
+    figures). Its second search doubles the processor time of a trial, which this small task affords.
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
@@ -535,6 +597,7 @@ def _cartpole_hardware() -> Scenario:
         dt=0.1, duration_s=2.5, mu0=np.zeros(4), S0=np.full(4, 0.1**2), u_max=np.array([10.0]),
         cost_target=target, cost_W=W, parameters=dict(HARDWARE_CARTPOLE),
         gp_inputs=[0, 1, 3, 4, 5], policy_inputs=[0, 1, 3, 4, 5], random_trials=2, trials=15, centres=50,
+        learn_defaults={"starts.n": 2},
     )
 
 

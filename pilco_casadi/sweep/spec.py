@@ -8,7 +8,9 @@ of a run, by key (``--set key=value``):
   ``compile.enabled``, ``plant.isolation``, ... (``seed`` is not a setting: the seeds are the sweep's third
   axis; ``client`` neither: a sweep's runs use the sweep's cluster);
 - a field of the :class:`~pilco_casadi.learning.scenarios.Scenario`, as ``scenario.KEY`` or, when no setting has
-  that name, as ``KEY`` alone: ``centres``, ``b0``, ``random_trials``, ``duration_s``, ...
+  that name, as ``KEY`` alone: ``centres``, ``b0``, ``random_trials``, ``duration_s``, ... (not
+  ``learn_defaults``: with ``SweepSpec.scenario_defaults``, as in the sweep command, a scenario's own defaults of
+  the settings change the base settings of its runs, and ``--set`` changes the settings themselves).
 
 A value is read as JSON (``40``, ``-0.5``, ``true``, ``null``, ``[0.1, 0.2]``) or else taken as text
 (``search.method=ipopt``); ``True``/``False``/``None`` are accepted too. Several values separated by commas
@@ -94,6 +96,9 @@ class SweepSpec:
     out : the sweep's folder
     base : settings every run starts from before its setting's changes (default ``LearnSettings()``; the sweep
         command starts from those of ``pilco-casadi learn``, every learned policy judged over ``rollouts``)
+    scenario_defaults : whether each scenario's own ``learn_defaults`` change ``base`` for its runs, before the
+        setting's changes (False by default; True in the sweep command and ``benchmarks/learning.py``, whose
+        runs are those of ``pilco-casadi learn``)
     rollouts : fresh rollouts per evaluated policy (success rate); 0 evaluates nothing
     runs : the runs, built and validated on construction
 
@@ -109,6 +114,7 @@ class SweepSpec:
     out: Path = Path("runs/sweep")
     base: LearnSettings = field(default_factory=LearnSettings)
     rollouts: int = 20
+    scenario_defaults: bool = False
     runs: list[RunSpec] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -122,13 +128,18 @@ class SweepSpec:
             raise InvalidArgumentError("settings: expected at least one setting, got none")
         if isinstance(self.rollouts, bool) or not isinstance(self.rollouts, int) or self.rollouts < 0:
             raise InvalidArgumentError(f"--rollouts: expected a non-negative integer, got {self.rollouts!r}")
+        if not isinstance(self.scenario_defaults, bool):
+            raise InvalidArgumentError(f"scenario_defaults: expected True or False, got {self.scenario_defaults!r}")
         if self.base.client is not None:
             raise InvalidArgumentError("base.client: expected None (a sweep's runs use the sweep's cluster)")
         self.runs = []
         for name in self.scenarios:
             scenario = get_scenario(name)
+            base = self.base
+            if self.scenario_defaults and scenario.learn_defaults:
+                base = base.with_changes(scenario.learn_defaults, where=f"{scenario.name}: learn_defaults.")
             for setting in self.settings:
-                sc, st = apply_setting(scenario, self.base, setting)
+                sc, st = apply_setting(scenario, base, setting)
                 for seed in self.seeds:
                     run = f"{sc.name}-{_folder_part(setting.label)}-seed{seed}" if setting.label else \
                         f"{sc.name}-seed{seed}"
@@ -144,7 +155,7 @@ class SweepSpec:
         """The sweep's description as stored in ``sweep.json``."""
         return {"scenarios": list(self.scenarios), "seeds": list(self.seeds),
                 "settings": [s.to_dict() for s in self.settings], "rollouts": self.rollouts,
-                "base": self.base.to_dict()}
+                "base": self.base.to_dict(), "scenario_defaults": self.scenario_defaults}
 
 
 def _folder_part(label: str) -> str:
@@ -243,6 +254,9 @@ def apply_setting(scenario: Scenario, base: LearnSettings, setting: Setting) -> 
             try:
                 if len(path) > (2 if path[0] == "scenario" else 1) or field_name not in _fields(Scenario):
                     raise InvalidArgumentError(f"unknown scenario key; known keys are {sorted(_fields(Scenario))}")
+                if field_name == "learn_defaults":
+                    raise InvalidArgumentError("a scenario's defaults of the settings; give the settings themselves, "
+                                               "such as --set starts.n=2")
                 scenario = scenario.replace(**{field_name: value})
             except (InvalidArgumentError, TypeError, ValueError) as exc:
                 raise InvalidArgumentError(f"--set {key}={json.dumps(value)}: {exc}") from exc

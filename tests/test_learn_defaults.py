@@ -1,0 +1,140 @@
+"""A scenario's own defaults of the learn command (``Scenario.learn_defaults``): where they apply, where they do
+not, what an option does to them, and how bad ones are refused."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pilco_casadi.cli import _learn_settings, _scenario_defaults_line, build_parser, learn_defaults
+from pilco_casadi.errors import InvalidArgumentError
+from pilco_casadi.learning import LearnSettings
+from pilco_casadi.learning.scenarios import SCENARIOS, Scenario, get_scenario, load_scenario
+from pilco_casadi.sweep import SweepSpec, parse_settings
+
+TOML = """
+name = "my-pendulum"
+fmu = "pendulum"
+state = ["theta", "dtheta"]
+action = ["u"]
+angles = [0]
+dt = 0.1
+duration_s = 2.0
+mu0 = [0.0, 0.0]
+S0 = [0.01, 0.01]
+u_max = [2.5]
+[cost]
+width = 0.5
+"""
+
+
+def _learn(*options):
+    args = build_parser().parse_args(["learn", *options])
+    return args, *_learn_settings(args)
+
+
+def test_only_the_hardware_cartpole_has_defaults_of_its_own_two_searches_per_trial():
+    assert {name: get_scenario(name).learn_defaults for name in SCENARIOS} == {
+        name: ({"starts.n": 2} if name == "cartpole-hardware" else {}) for name in SCENARIOS}
+
+
+def test_the_learn_command_takes_them_unless_an_option_says_otherwise():
+    _, _, hardware = _learn("cartpole-hardware")
+    assert hardware.starts.n == 2
+    assert hardware == learn_defaults(scenario=get_scenario("cartpole-hardware"))
+    assert _learn("cartpole-hardware", "--starts", "1")[2].starts.n == 1
+    assert _learn("cartpole-hardware", "--starts", "3")[2].starts.n == 3
+    # nothing else changes, and a scenario without defaults of its own gets the command's
+    assert LearnSettings.from_dict({**hardware.to_dict(), "starts": {"n": 1, "perturbation": 0.1}}) == \
+        _learn("cartpole-hardware", "--starts", "1")[2]
+    assert _learn("cartpole")[2] == learn_defaults() and _learn("cartpole")[2].starts.n == 1
+
+
+def test_the_learn_command_names_the_defaults_in_force():
+    args, scenario, _ = _learn("cartpole-hardware")
+    assert _scenario_defaults_line(args, scenario) == (
+        "cartpole-hardware: starts.n=2 from the scenario's learn defaults (an option of the command replaces it)")
+    args, scenario, _ = _learn("cartpole-hardware", "--starts", "1")
+    assert _scenario_defaults_line(args, scenario) is None
+    args, scenario, _ = _learn("cartpole")
+    assert _scenario_defaults_line(args, scenario) is None
+
+
+def test_the_librarys_settings_ignore_them_and_a_run_stores_the_settings_they_gave():
+    hw = get_scenario("cartpole-hardware")
+    assert LearnSettings().starts.n == 1  # the library's settings are the paper's Algorithm 1
+    assert "learn_defaults" not in hw.to_dict()  # a checkpoint stores the problem, the settings store the rest
+    assert Scenario.from_dict(hw.to_dict()).learn_defaults == {}
+    assert learn_defaults(scenario=hw).to_dict()["starts"]["n"] == 2
+
+
+def test_a_sweep_takes_them_when_told_and_its_runs_equal_those_of_the_same_setting_given_by_hand(tmp_path):
+    def run(**spec):
+        return SweepSpec(["cartpole-hardware"], [3], out=tmp_path, base=learn_defaults(), **spec).runs[0]
+
+    by_default = run(scenario_defaults=True)
+    assert by_default.settings.starts.n == 2 and by_default.name == "cartpole-hardware-seed3"
+    assert run().settings.starts.n == 1  # a SweepSpec of the library starts from its base alone
+    by_hand = run(settings=parse_settings(["starts.n=2"]))
+    # the same run: what benchmarks/learning.py measured with --set starts.n=2 is what the defaults give
+    assert (by_default.settings.to_dict(), by_default.scenario.to_dict()) == (
+        by_hand.settings.to_dict(), by_hand.scenario.to_dict())
+    assert run(scenario_defaults=True, settings=parse_settings(["starts.n=1"])).settings.starts.n == 1
+    assert SweepSpec(["cartpole-hardware"], [3], out=tmp_path, scenario_defaults=True).to_dict()[
+        "scenario_defaults"] is True
+
+
+def test_a_toml_scenario_gives_them_as_a_table_with_dotted_keys(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(TOML + '[learn_defaults]\nstarts.n = 2\n"search.max_iter" = 40\nstall = {trials = 0}\n')
+    sc = load_scenario(path)
+    assert sc.learn_defaults == {"starts.n": 2, "search.max_iter": 40, "stall.trials": 0}
+    settings = learn_defaults(scenario=sc)
+    assert (settings.starts.n, settings.search.max_iter, settings.stall.trials) == (2, 40, 0)
+
+
+@pytest.mark.parametrize("table, message", [
+    ('[learn_defaults]\nstarts.m = 2\n', r"^my-pendulum: learn_defaults\.starts\.m=2: unknown key of StartSettings"),
+    ('[learn_defaults]\nstarts.n = 0\n', r"^my-pendulum: learn_defaults\.starts\.n=0: starts\.n: expected a "
+                                         r"positive integer"),
+    ('[learn_defaults]\nspeed = 2\n', r"^my-pendulum: learn_defaults\.speed=2: unknown key; known keys are"),
+    ('[learn_defaults]\nsearch = 3\n', r"learn_defaults\.search=3: a branch of the settings, not a value"),
+])
+def test_a_bad_key_or_value_is_refused_by_the_command_naming_the_scenario_and_key(tmp_path, table, message):
+    path = tmp_path / "s.toml"
+    path.write_text(TOML + table)
+    with pytest.raises(InvalidArgumentError, match=message) as info:
+        _learn(str(path))
+    assert "\n" not in str(info.value)
+    with pytest.raises(InvalidArgumentError, match=message):
+        SweepSpec([str(path)], [0], out=tmp_path / "sweep", scenario_defaults=True)
+
+
+@pytest.mark.parametrize("value, message", [
+    (2, r"^learn_defaults: expected a table of settings keys"),
+    ({"seed": 3}, r"^learn_defaults\.seed: not a default of a scenario \(a run's seed is its own\)"),
+    ({"client": "tcp://a:1"}, r"^learn_defaults\.client: not a default of a scenario"),
+    ({"starts": {"n": 2}, "starts.n": 3}, r"^learn_defaults\.starts\.n: given twice"),
+    ({"starts.": 2}, r"^learn_defaults: expected keys of the settings such as starts\.n, got 'starts\.'"),
+    ({"search.max_iter": float("nan")}, r"^learn_defaults\.search\.max_iter: expected a number, text"),
+    ({"starts.n": object()}, r"^learn_defaults\.starts\.n: expected a number, text"),
+])
+def test_a_scenario_refuses_what_cannot_be_a_default_when_it_is_made(value, message):
+    with pytest.raises(InvalidArgumentError, match=message):
+        get_scenario("pendulum").replace(learn_defaults=value)
+
+
+def test_numpy_values_are_stored_as_plain_json():
+    import numpy as np
+
+    sc = get_scenario("pendulum").replace(learn_defaults={"starts.n": np.int64(2), "b": np.array([1.0])})
+    assert json.dumps(sc.learn_defaults) == '{"starts.n": 2, "b": [1.0]}'
+
+
+
+def test_a_sweep_refuses_to_set_the_table_itself(tmp_path):
+    for option in ("learn_defaults={}", "scenario.learn_defaults={}"):
+        with pytest.raises(InvalidArgumentError, match=r"learn_defaults=\{\}: a scenario's defaults of the settings; "
+                                                       r"give the settings themselves"):
+            SweepSpec(["pendulum"], [0], parse_settings([option]), tmp_path)
