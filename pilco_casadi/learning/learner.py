@@ -266,6 +266,19 @@ def _stall(records: list[TrialRecord], settings: LearnSettings, steps: int | Non
             f"<= {settings.stall.tolerance:g}")
 
 
+def _competes_lost(records: list[TrialRecord], settings: LearnSettings, full: int | None = None) -> int:
+    """The competing searches on a stall (``stall.mode = "compete"``) that the current policy or a perturbed copy
+    of it won, in a row up to the last learned trial (see ``StallSettings.compete_limit``): a learned trial whose
+    search was not on a stall, or whose stall search restarted, ends the row."""
+    row = 0
+    for i, rec in enumerate(records):
+        if rec.kind != "learned":
+            continue
+        on_stall = _stall(records[:i], settings, rec.horizon_steps or full, full) is not None
+        row = row + 1 if on_stall and rec.search_start in ("previous", "perturbed") else 0
+    return row
+
+
 def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
@@ -661,6 +674,10 @@ class Learner:
         start, kind = self.theta, "previous"
         stall = _stall(self.records, self.settings, problem.structure.T, self.scenario.steps)
         compete = bool(stall) and self.settings.stall.mode == "compete" and constraints is None
+        limit = self.settings.stall.compete_limit
+        if compete and limit and _competes_lost(self.records, self.settings, self.scenario.steps) >= limit:
+            compete = False
+            stall = f"{stall}, and the current policy won the last {limit} competing searches"
         if stall:
             start, kind = _initial_policy(self.scenario, self.rng), "stall"
             self.say(f"  stall: {stall}; the policy search starts from a fresh initial policy"

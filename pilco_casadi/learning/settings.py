@@ -85,11 +85,20 @@ class StallSettings:
         ``search_start`` is ``"previous"`` (or ``"perturbed"``), so the trials before it still count: the next
         search competes again if the predicted costs still span at most ``tolerance``. Under enforced state
         constraints a stall restarts (the constrained search has one start).
+    compete_limit : with ``mode = "compete"``, 0 (the default) for no limit, or L >= 1: after L competing
+        searches in a row that the current policy (or a perturbed copy) won, the next search on a stall restarts
+        as ``mode = "restart"`` does, from fresh initial policies alone (with ``starts.n`` = 2 both of its starts
+        are fresh; from 3 on, perturbed copies of the current policy are among them). A stuck policy whose
+        prediction stays a little below every fresh search's otherwise wins every competing search of the run
+        (``cartpole-hardware`` seeds 36, 47 and 53 with two searches per trial: 9-10 wins each, never robust).
+        A learned trial between two competing searches that is not searched on a stall ends the row. The
+        count follows from the records, so a resumed run counts as the run did.
     """
 
     trials: int = 0
     tolerance: float = 0.5
     mode: str = "restart"
+    compete_limit: int = 0
 
     def __post_init__(self) -> None:
         if not _is_int(self.trials) or self.trials < 0 or self.trials == 1:
@@ -99,7 +108,11 @@ class StallSettings:
             raise InvalidArgumentError(f"stall.tolerance: expected a finite number >= 0, got {self.tolerance!r}")
         if self.mode not in STALL_MODES:
             raise InvalidArgumentError(f"stall.mode: expected one of {list(STALL_MODES)}, got {self.mode!r}")
-        self.trials, self.tolerance = int(self.trials), float(self.tolerance)
+        if not _is_int(self.compete_limit) or self.compete_limit < 0:
+            raise InvalidArgumentError(f"stall.compete_limit: expected 0 (no limit) or a positive integer, got "
+                                       f"{self.compete_limit!r}")
+        self.trials, self.tolerance, self.compete_limit = int(self.trials), float(self.tolerance), int(
+            self.compete_limit)
 
 
 STALL_MODES = ("restart", "compete")

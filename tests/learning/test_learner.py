@@ -1,5 +1,6 @@
 """Algorithm 1 end to end: the pendulum swing-up is learned on its FMU; the pieces behave as specified."""
 
+import io
 import json
 import os
 import subprocess
@@ -172,6 +173,46 @@ def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_curr
     plain = learn(sc, LearnSettings(seed=7, trials=3, search=search), tmp_path / "plain", log=None)
     assert won == "stall" and abs(last.predicted_cost - fresh) <= 1e-9 * fresh
     assert f"1 previous {plain.trials[3].predicted_cost:.4f}" in message
+
+
+def test_the_competing_searches_a_stuck_policy_won_in_a_row_are_counted_from_the_records():
+    from pilco_casadi.learning.learner import _competes_lost
+
+    random = _record(0, None, start=None)
+    random.kind = "random"
+    st = LearnSettings(stall=StallSettings(trials=2, tolerance=0.5, mode="compete", compete_limit=2))
+    # trials 1-2 flat: trial 3 searches on a stall, and the current policy wins; so does it at 4 and 5
+    won = [random, _record(1, 20.0), _record(2, 20.1), _record(3, 20.0), _record(4, 20.05, start="perturbed"),
+           _record(5, 20.0)]
+    assert [_competes_lost(won[:k], st) for k in range(2, 7)] == [0, 0, 1, 2, 3]
+    # a stall search that restarted (the fresh policy won, or the limit made it restart) ends the row
+    assert _competes_lost([*won, _record(6, 20.0, start="stall")], st) == 0
+    # and so does a learned trial that was not searched on a stall (here: the costs moved apart)
+    moved = [*won[:4], _record(4, 12.0), _record(5, 11.0)]
+    assert _competes_lost(moved, st) == 0
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="stall.compete_limit"):
+            StallSettings(compete_limit=bad)
+
+
+def test_at_the_compete_limit_the_stall_search_restarts_from_fresh_policies_alone(tmp_path, monkeypatch):
+    import pilco_casadi.learning.learner as learner_module
+
+    sc = get_scenario("pendulum").replace(centres=10, duration_s=2.0, random_trials=1)
+    search = PolicySearchSettings(max_iter=20, max_time_s=1e4)
+    restart = learn(sc, LearnSettings(seed=7, trials=3, search=search, stall=StallSettings(trials=2, tolerance=1e9)),
+                    tmp_path / "restart", log=None)
+    # as if the current policy had won the competing searches before: the stall of trial 3 restarts instead
+    monkeypatch.setattr(learner_module, "_competes_lost", lambda records, settings, full=None: 1)
+    log = io.StringIO()
+    limited = learn(sc, LearnSettings(seed=7, trials=3, search=search, stall=StallSettings(
+        trials=2, tolerance=1e9, mode="compete", compete_limit=1)), tmp_path / "limited", log=log)
+    assert limited.trials[3].search_start == "stall" and "previous" not in limited.trials[3].search_message
+    for a, b in zip(restart.trajectories, limited.trajectories):  # the run that mode = "restart" makes
+        np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_array_equal(restart.theta, limited.theta)
+    assert "and the current policy won the last 1 competing searches; the policy search starts from a fresh " \
+           "initial policy\n" in log.getvalue()
 
 
 LINEAR_QUADRATIC_PENDULUM = """
