@@ -143,13 +143,14 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
 _LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "start_spread", "optimizer", "max_iter",
                       "max_search_time", "stop_when_solved", "on_plant_failure", "stall_trials", "stall_mode",
                       "no_compile", "evaluate", "starts", "constraints", "controller", "mpc_horizon", "handover",
-                      "horizon_start")
+                      "horizon_start", "compete_limit")
 
 
 _LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.method", "optimizer"),
                           ("search.max_iter", "max_iter"), ("search.max_time_s", "max_search_time"),
                           ("search.constraints", "constraints"), ("on_plant_failure", "on_plant_failure"),
                           ("stall.trials", "stall_trials"), ("stall.mode", "stall_mode"),
+                          ("stall.compete_limit", "compete_limit"),
                           ("evaluation.rollouts", "evaluate"), ("starts.n", "starts"), ("handover.mode", "handover"),
                           ("controller", "controller"), ("mpc.horizon", "mpc_horizon"))
 """(settings key, option) of the learn command's options that set one setting each, when given."""
@@ -374,6 +375,9 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    help="after a stall, search from a fresh initial policy alone (restart) or beside the current "
                    "policy, keeping the current one only when its objective ends more than 0.5 lower (compete); "
                    f"default {STALL_MODE}")
+    p.add_argument("--compete-limit", type=int, default=None, metavar="L",
+                   help="after L competing searches in a row won by the current policy, the next search on a stall "
+                   "starts from fresh policies alone (default: the scenario's learn defaults, else 0: no limit)")
     p.add_argument("--no-compile", action="store_true",
                    help="evaluate the horizon on CasADi's virtual machine only, without native kernels (slower)")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")

@@ -205,3 +205,15 @@ def test_the_learn_command_takes_the_scenarios_horizon_curriculum_unless_told_ot
         scenario("double-pendulum", "--horizon-start", "soon")
     with pytest.raises(ValueError, match="--horizon-start"):  # a resumed run keeps the curriculum it had
         scenario("--resume", "somewhere", "--horizon-start", "1.5")
+
+
+def test_the_learn_command_limits_the_competing_searches_a_stuck_policy_may_win():
+    from pilco_casadi.cli import _learn_settings, build_parser
+
+    def settings(*args):
+        return _learn_settings(build_parser().parse_args(["learn", "pendulum", *args]))[1]
+
+    assert settings().stall.compete_limit == 0
+    assert settings("--compete-limit", "3").stall.compete_limit == 3
+    with pytest.raises(InvalidArgumentError, match=r"^--compete-limit -1: stall\.compete_limit: expected 0"):
+        settings("--compete-limit", "-1")
