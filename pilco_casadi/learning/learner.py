@@ -123,7 +123,9 @@ class TrialRecord:
     search predicted, and ``predicted_end_cost`` the predicted immediate cost at its last step; the trial ran
     ``horizon_steps`` steps (fewer when the plant failed), fewer than the scenario's under its horizon curriculum
     (``Scenario.horizon_start_s``); both None for random and GP-MPC trials and in records written before they
-    existed.
+    existed. ``compete_gap``, for a competing search on a stall that the current policy (or a perturbed copy)
+    won, is how far below the best fresh start's objective the winner's ended, as a share of the fresh one's
+    (``StallSettings.compete_close``); None otherwise and in records written before it existed.
     """
 
     index: int
@@ -150,6 +152,7 @@ class TrialRecord:
     handover: dict[str, Any] | None = None
     horizon_steps: int | None = None
     predicted_end_cost: float | None = None
+    compete_gap: float | None = None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrialRecord:
@@ -268,14 +271,16 @@ def _stall(records: list[TrialRecord], settings: LearnSettings, steps: int | Non
 
 def _competes_lost(records: list[TrialRecord], settings: LearnSettings, full: int | None = None) -> int:
     """The competing searches on a stall (``stall.mode = "compete"``) that the current policy or a perturbed copy
-    of it won, in a row up to the last learned trial (see ``StallSettings.compete_limit``): a learned trial whose
-    search was not on a stall, or whose stall search restarted, ends the row."""
+    of it won by less than ``stall.compete_close`` of the fresh objective, in a row up to the last learned trial
+    (see ``StallSettings.compete_limit``): a learned trial whose search was not on a stall, whose stall search
+    restarted, or whose current policy won by more, ends the row."""
     row = 0
     for i, rec in enumerate(records):
         if rec.kind != "learned":
             continue
         on_stall = _stall(records[:i], settings, rec.horizon_steps or full, full) is not None
-        row = row + 1 if on_stall and rec.search_start in ("previous", "perturbed") else 0
+        close = rec.compete_gap is not None and rec.compete_gap < settings.stall.compete_close
+        row = row + 1 if on_stall and rec.search_start in ("previous", "perturbed") and close else 0
     return row
 
 
@@ -292,6 +297,7 @@ class _Search:
     wall_s: float = 0.0
     iterations: int = 0
     message: str = ""
+    compete_gap: float | None = None
 
 
 class Learner:
@@ -566,7 +572,7 @@ class Learner:
                            search_wall_s=search.wall_s, search_iterations=search.iterations,
                            search_message=search.message, search_start=search.start, predicted_outside_p=outside_p,
                            handover=handover_info, horizon_steps=steps,
-                           predicted_end_cost=_finite_or_none(pred["cost_mean"][-1]))
+                           predicted_end_cost=_finite_or_none(pred["cost_mean"][-1]), compete_gap=search.compete_gap)
         self._save_learned_files(rec, pred, gp)
         if rec.whole_horizon(self.scenario.steps):  # a shorter trial's policy was searched for its start alone
             self._evaluate(rec)
@@ -692,7 +698,8 @@ class Learner:
                                                    self.settings.client, self.theta,
                                                    self.settings.stall.tolerance if compete else None)
             self.say(f"  policy search, {len(starts)} starts in {multi.wall_s:.1f} s: {multi.message}")
-            return _Search(multi.theta, multi.kind, multi.wall_s, multi.iterations, multi.message)
+            gap = _multistart.compete_gap(starts, multi) if compete else None
+            return _Search(multi.theta, multi.kind, multi.wall_s, multi.iterations, multi.message, gap)
         try:
             res = minimise(fun, start, self.settings.search, callback=progress, constraints=constraints)
         except NonFiniteObjectiveError as exc:

@@ -229,6 +229,20 @@ def _winner(starts: Sequence[Start], outcomes: Sequence[StartOutcome],
     return win, kind
 
 
+def compete_gap(starts: Sequence[Start], result: MultiStartResult) -> float | None:
+    """How far below the best fresh start's objective the winner of a competing search ended, as a share of the
+    fresh one's: ``(J_fresh - J_winner) / |J_fresh|``, when a start at or near the current policy
+    (:data:`_CURRENT_KINDS`) won; None when a fresh start won, or no fresh start or no winner has a finite
+    value."""
+    if result.winner is None or starts[result.winner].kind not in _CURRENT_KINDS:
+        return None
+    won = result.outcomes[result.winner].value
+    fresh = [o.value for st, o in zip(starts, result.outcomes) if st.kind not in _CURRENT_KINDS and o.value is not None]
+    if won is None or not fresh or min(fresh) == 0.0:
+        return None
+    return float((min(fresh) - won) / abs(min(fresh)))
+
+
 def search_from_starts(problem: ValueProblem, b: float, starts: Sequence[Start], search: PolicySearchSettings,
                        compile_settings: CompileSettings, client: Any, current: np.ndarray,
                        keep_current: float | None = None) -> MultiStartResult:

@@ -86,19 +86,25 @@ class StallSettings:
         search competes again if the predicted costs still span at most ``tolerance``. Under enforced state
         constraints a stall restarts (the constrained search has one start).
     compete_limit : with ``mode = "compete"``, 0 (the default) for no limit, or L >= 1: after L competing
-        searches in a row that the current policy (or a perturbed copy) won, the next search on a stall restarts
-        as ``mode = "restart"`` does, from fresh initial policies alone (with ``starts.n`` = 2 both of its starts
-        are fresh; from 3 on, perturbed copies of the current policy are among them). A stuck policy whose
-        prediction stays a little below every fresh search's otherwise wins every competing search of the run
-        (``cartpole-hardware`` seeds 36, 47 and 53 with two searches per trial: 9-10 wins each, never robust).
-        A learned trial between two competing searches that is not searched on a stall ends the row. The
-        count follows from the records, so a resumed run counts as the run did.
+        searches in a row that the current policy (or a perturbed copy) won by less than ``compete_close``, the
+        next search on a stall restarts as ``mode = "restart"`` does, from fresh initial policies alone (with
+        ``starts.n`` = 2 both of its starts are fresh; from 3 on, perturbed copies of the current policy are among
+        them). A stuck policy whose prediction stays a little below every fresh search's otherwise wins every
+        competing search of the run (``cartpole-hardware`` seeds 36, 47 and 53 with two searches per trial: 9-10
+        wins each by 3-6 %, never robust), while a policy that is nearly there wins by far more and is kept
+        (``cartpole-hardware`` seed 23 with one search: 4.84 against 20.75; pendubot seed 24: 26.1 against
+        34.9). A learned trial between two competing searches that is not searched on a stall, or whose current
+        policy won by more, ends the row. The count follows from the records (``TrialRecord.compete_gap``), so
+        a resumed run counts as the run did.
+    compete_close : see ``compete_limit``: a share of the best fresh start's objective, (J_fresh - J_current) /
+        |J_fresh|, a finite number > 0
     """
 
     trials: int = 0
     tolerance: float = 0.5
     mode: str = "restart"
     compete_limit: int = 0
+    compete_close: float = 0.15
 
     def __post_init__(self) -> None:
         if not _is_int(self.trials) or self.trials < 0 or self.trials == 1:
@@ -111,8 +117,12 @@ class StallSettings:
         if not _is_int(self.compete_limit) or self.compete_limit < 0:
             raise InvalidArgumentError(f"stall.compete_limit: expected 0 (no limit) or a positive integer, got "
                                        f"{self.compete_limit!r}")
+        if not _is_real(self.compete_close) or not (math.isfinite(self.compete_close) and self.compete_close > 0):
+            raise InvalidArgumentError(f"stall.compete_close: expected a finite number > 0, got "
+                                       f"{self.compete_close!r}")
         self.trials, self.tolerance, self.compete_limit = int(self.trials), float(self.tolerance), int(
             self.compete_limit)
+        self.compete_close = float(self.compete_close)
 
 
 STALL_MODES = ("restart", "compete")

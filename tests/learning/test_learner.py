@@ -146,7 +146,12 @@ def test_a_stalled_run_restarts_its_policy_search_from_a_fresh_initial_policy(tm
             StallSettings(**bad)
 
 
-def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_current_policy(tmp_path):
+def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_current_policy(tmp_path, monkeypatch):
+    import pilco_casadi.learning.multistart as ms
+
+    gaps = []  # the gap of each competing search, as the learner computes it, is what its record stores
+    real_gap = ms.compete_gap
+    monkeypatch.setattr(ms, "compete_gap", lambda starts, result: gaps.append(real_gap(starts, result)) or 0.042)
     sc = get_scenario("pendulum").replace(centres=10, duration_s=2.0, random_trials=1)
     search = PolicySearchSettings(max_iter=20, max_time_s=1e4)
     restart = learn(sc, LearnSettings(seed=7, trials=3, search=search, stall=StallSettings(trials=2, tolerance=1e9)),
@@ -162,6 +167,8 @@ def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_curr
     assert "0 stall" in message and "1 previous" in message  # both searches ran, and the record names them
     won = "previous" if "(previous) won" in message else "stall"
     assert last.search_start == won
+    assert gaps == [None] and last.compete_gap == 0.042  # the fresh start won: no gap (0.042 from the stand-in)
+    assert all(t.compete_gap is None for t in [*restart.trials, *compete.trials[:3]])  # no competing search
     # the fresh start is the restart's own start, so the executed policy is predicted at most as costly as the
     # restart's (b = 0 here, so the objective is the predicted cost); the two searches of the fresh start run
     # the same optimiser on the same numbers, in another process, which may round differently: 1e-9 relative
@@ -178,21 +185,33 @@ def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_curr
 def test_the_competing_searches_a_stuck_policy_won_in_a_row_are_counted_from_the_records():
     from pilco_casadi.learning.learner import _competes_lost
 
+    def won(index, cost, gap=0.05, start="previous"):  # the current policy won by 5 % of the fresh objective
+        rec = _record(index, cost, start=start)
+        rec.compete_gap = gap
+        return rec
+
     random = _record(0, None, start=None)
     random.kind = "random"
     st = LearnSettings(stall=StallSettings(trials=2, tolerance=0.5, mode="compete", compete_limit=2))
+    assert st.stall.compete_close == 0.15
     # trials 1-2 flat: trial 3 searches on a stall, and the current policy wins; so does it at 4 and 5
-    won = [random, _record(1, 20.0), _record(2, 20.1), _record(3, 20.0), _record(4, 20.05, start="perturbed"),
-           _record(5, 20.0)]
-    assert [_competes_lost(won[:k], st) for k in range(2, 7)] == [0, 0, 1, 2, 3]
+    row = [random, _record(1, 20.0), _record(2, 20.1), won(3, 20.0), won(4, 20.05, start="perturbed"), won(5, 20.0)]
+    assert [_competes_lost(row[:k], st) for k in range(2, 7)] == [0, 0, 1, 2, 3]
     # a stall search that restarted (the fresh policy won, or the limit made it restart) ends the row
-    assert _competes_lost([*won, _record(6, 20.0, start="stall")], st) == 0
+    assert _competes_lost([*row, _record(6, 20.0, start="stall")], st) == 0
     # and so does a learned trial that was not searched on a stall (here: the costs moved apart)
-    moved = [*won[:4], _record(4, 12.0), _record(5, 11.0)]
-    assert _competes_lost(moved, st) == 0
+    assert _competes_lost([*row[:4], _record(4, 12.0), won(5, 11.0)], st) == 0
+    # and a win by more than compete_close: a policy predicted far better than any fresh one is no stuck one
+    assert _competes_lost([*row, won(6, 20.0, gap=0.2)], st) == 0
+    assert _competes_lost([*row[:5], won(5, 20.0, gap=0.2)], LearnSettings(stall=StallSettings(
+        trials=2, mode="compete", compete_limit=2, compete_close=0.25))) == 3
+    assert _competes_lost([*row[:5], won(5, 20.0, gap=None)], st) == 0  # a record from before the gap existed
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="stall.compete_limit"):
             StallSettings(compete_limit=bad)
+    for bad in (0.0, -0.1, float("nan"), "0.1"):
+        with pytest.raises(ValueError, match="stall.compete_close"):
+            StallSettings(compete_close=bad)
 
 
 def test_at_the_compete_limit_the_stall_search_restarts_from_fresh_policies_alone(tmp_path, monkeypatch):

@@ -88,6 +88,22 @@ def test_after_a_stall_the_trial_is_a_restart_unless_a_competing_current_policy_
     assert ms._winner(competing, [outcome(k, None) for k in range(4)], 0.5) == (None, "kept")
 
 
+def test_a_competing_win_of_the_current_policy_is_measured_against_the_best_fresh_start():
+    def result(values, winner):
+        outcomes = [ms.StartOutcome(k, np.zeros(2), v, 1.0, 3, 4, 0.1, "ok") for k, v in enumerate(values)]
+        return ms.MultiStartResult(np.zeros(2), "previous", winner, 0.1, 3, "", outcomes)
+
+    th = np.zeros(2)
+    starts = [ms.Start("stall", th), ms.Start("fresh", th), ms.Start("previous", th)]
+    assert ms.compete_gap(starts, result([20.0, 19.8, 19.2], 2)) == pytest.approx((19.8 - 19.2) / 19.8, rel=1e-15)
+    assert ms.compete_gap(starts, result([20.0, 19.8, 4.95], 2)) == pytest.approx(0.75, rel=1e-15)
+    perturbed = [*starts[:2], ms.Start("perturbed", th), starts[2]]
+    assert ms.compete_gap(perturbed, result([20.0, 19.8, 18.0, 19.0], 2)) == pytest.approx(1.8 / 19.8, rel=1e-15)
+    assert ms.compete_gap(starts, result([20.0, 19.8, 19.6], 1)) is None  # a fresh start won
+    assert ms.compete_gap(starts, result([None, None, 19.6], 2)) is None  # no fresh value to compare with
+    assert ms.compete_gap(starts, result([None, None, None], None)) is None
+
+
 @pytest.mark.parametrize("changes, match", [(dict(n=0), "starts.n"), (dict(n=2.0), "starts.n"),
                                             (dict(perturbation=0.0), "starts.perturbation"),
                                             (dict(perturbation=float("nan")), "starts.perturbation")])
