@@ -140,12 +140,6 @@ def _add_build_fmus(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_build_fmus)
 
 
-_LEARN_RUN_OPTIONS = ("seed", "trials", "random_trials", "centres", "start_spread", "optimizer", "max_iter",
-                      "max_search_time", "stop_when_solved", "on_plant_failure", "stall_trials", "stall_mode",
-                      "no_compile", "evaluate", "starts", "constraints", "controller", "mpc_horizon", "handover",
-                      "horizon_start", "compete_limit")
-
-
 _LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.method", "optimizer"),
                           ("search.max_iter", "max_iter"), ("search.max_time_s", "max_search_time"),
                           ("search.constraints", "constraints"), ("on_plant_failure", "on_plant_failure"),
@@ -154,6 +148,11 @@ _LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.metho
                           ("evaluation.rollouts", "evaluate"), ("starts.n", "starts"), ("handover.mode", "handover"),
                           ("controller", "controller"), ("mpc.horizon", "mpc_horizon"))
 """(settings key, option) of the learn command's options that set one setting each, when given."""
+
+_LEARN_RUN_OPTIONS = (*(option for _, option in _LEARN_SETTING_OPTIONS), "random_trials", "centres", "start_spread",
+                      "horizon_start", "stop_when_solved", "no_compile")
+"""The learn command's options that say what a run computes (refused with ``--resume DIR`` alone): the settings
+above, the scenario's fields it changes, and the two switches."""
 
 EVALUATE_ROLLOUTS = 20
 """Fresh rollouts judging each learned trial's policy in ``pilco-casadi learn`` (``--evaluate``): the number in
