@@ -230,6 +230,9 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
     solved = [r for r in runs if r["solved"]]
     return {
         "defaults": args.defaults, "changes": dict(spec.settings[0].changes),
+        # the scenario's own changes to the learn defaults under them (``Scenario.learn_defaults``), which ``changes``
+        # does not show: two searches per trial for cartpole-hardware from 6721271 on
+        "scenario_defaults": spec.runs[0].scenario.learn_defaults if spec.scenario_defaults else {},
         "settings": {**{k: getattr(args, k) for k in ("trials", "centres", "b0")}, **options_of(args)},
         "targets": targets_of(spec.scenarios[0], runs),
         "workers": result.workers, "cluster": result.cluster, "sweep": str(spec.out / "sweep.json"),
@@ -322,21 +325,37 @@ def pooled(keys: list[str], data: dict, min_success: float = 0.95) -> str:
     ranges): runs, robust runs, robust runs whose final policy reaches ``min_success`` over the held-out rollouts,
     the mean held-out success over all runs (a run without a final policy counts 0), the median experience to a
     robust policy and the median wall time."""
+    if len(set(keys)) != len(keys):
+        raise SystemExit(f"--pool: an entry given twice: {keys}")
     runs = []
     for key in keys:
         if key not in data:
             raise SystemExit(f"--pool: no entry {key!r} in learning.json; it has {sorted(data)}")
         runs += data[key]["runs"]
+    if not runs:
+        raise SystemExit(f"--pool: the entries {keys} hold no runs")
     robust = [r for r in runs if r.get("experience_to_robust_s") is not None]
     held = [r.get("held_out_success_20") or 0.0 for r in runs]
     good = [r for r in robust if (r.get("held_out_success_20") or 0.0) >= min_success]
     wall = [r["wall_s"] for r in runs if r["wall_s"] is not None]
     exp = [r["experience_to_robust_s"] for r in robust]
     seeds = sorted(r["seed"] for r in runs)
-    return (f"{len(runs)} runs (seeds {seeds[0]}-{seeds[-1]}): {len(robust)} robust, {len(good)} of them at least "
+    spans = _spans(seeds)
+    return (f"{len(runs)} runs (seeds {spans}): {len(robust)} robust, {len(good)} of them at least "
             f"{min_success:g} held out; mean held-out success {statistics.mean(held):.3f}; median experience to "
             f"robust {_s(statistics.median(exp)) if exp else '-'}; median wall time "
             + (f"{statistics.median(wall):.0f} s" if wall else "-"))
+
+
+def _spans(seeds: list[int]) -> str:
+    """``[20, 21, 22, 30, 30]`` -> ``"20-22, 30, 30"``: runs of consecutive seeds, every repeat shown."""
+    parts: list[list[int]] = []
+    for seed in seeds:
+        if parts and seed == parts[-1][-1] + 1:
+            parts[-1].append(seed)
+        else:
+            parts.append([seed])
+    return ", ".join(f"{p[0]}-{p[-1]}" if len(p) > 1 else f"{p[0]}" for p in parts)
 
 
 def _same_trials(a: Path, b: Path) -> bool:
@@ -405,9 +424,10 @@ def main() -> None:
                     help="the settings of `pilco-casadi learn` (default) or the paper's Algorithm 1")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="a setting of every run, as `pilco-casadi sweep --set` (one value); use with --tag")
-    ap.add_argument("--table", nargs="+", metavar="KEY", default=None,
-                    help="print the Markdown table of these entries of learning.json and run nothing")
-    ap.add_argument("--pool", nargs="+", metavar="KEY", default=None,
+    report = ap.add_mutually_exclusive_group()
+    report.add_argument("--table", nargs="+", metavar="KEY", default=None,
+                        help="print the Markdown table of these entries of learning.json and run nothing")
+    report.add_argument("--pool", nargs="+", metavar="KEY", default=None,
                     help="print one line of figures over all runs of these entries of learning.json together (one "
                     "setting measured on several seed ranges) and run nothing")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])

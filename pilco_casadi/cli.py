@@ -191,7 +191,8 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         if args.resume is None:
             raise InvalidArgumentError(
                 "SCENARIO: expected a scenario name or .toml file (or --resume DIR alone), got nothing")
-        given = [f"--{o.replace('_', '-')}" for o in _LEARN_RUN_OPTIONS if getattr(args, o) not in (None, False)]
+        given = [f"--{o.replace('_', '-')}" for o in _LEARN_RUN_OPTIONS
+                 if getattr(args, o) is not None and getattr(args, o) is not False]
         if given:
             raise InvalidArgumentError(f"{', '.join(given)}: without SCENARIO the run's scenario and settings are "
                                        f"read from {args.resume}/checkpoint.json; give SCENARIO too, or drop these "
@@ -213,12 +214,15 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
     if changes:
         scenario = scenario.replace(**changes)
     # the learn command's defaults with the scenario's own (Scenario.learn_defaults), then the options given
-    settings = learn_defaults(EVALUATE_ROLLOUTS, scenario)
-    for key, option, value in sorted(_option_settings(args), key=lambda o: not o[0].startswith("handover.")):
-        try:
-            settings = settings.with_changes({key: value})
-        except InvalidArgumentError as exc:  # named by the option, with the setting's own reason
-            raise InvalidArgumentError(f"--{option.replace('_', '-')} {value}: {exc.__cause__ or exc}") from None
+    options = _option_settings(args)
+    try:
+        settings = learn_defaults(EVALUATE_ROLLOUTS, scenario).with_changes([(key, value) for key, _, value in options])
+    except InvalidArgumentError as exc:  # a bad value: named by its option, with the setting's own reason
+        by_key = {key: (option, value) for key, option, value in options}
+        if getattr(exc, "key", None) not in by_key:
+            raise
+        option, value = by_key[exc.key]  # type: ignore[attr-defined]
+        raise InvalidArgumentError(f"--{option.replace('_', '-')} {value}: {exc.__cause__ or exc}") from None
     return scenario, settings
 
 
@@ -226,8 +230,9 @@ def _option_settings(args: argparse.Namespace) -> list[tuple[str, str, Any]]:
     """(settings key, option, value) of each setting the learn command's options give."""
     options = [(key, option, getattr(args, option)) for key, option in _LEARN_SETTING_OPTIONS
                if getattr(args, option) is not None]
-    if args.controller == "mpc" and args.handover is None:
-        options.insert(0, ("handover.mode", "controller", "off"))  # GP-MPC has no searched policy to hand over from
+    if args.controller == "mpc":  # GP-MPC has no searched policy: no hand-over from it, and no second search
+        options += [("handover.mode", "controller", "off")] * (args.handover is None)
+        options += [("starts.n", "controller", 1)] * (args.starts is None)
     options += [("stop_when_solved", "stop_when_solved", True)] * bool(args.stop_when_solved)
     options += [("compile.enabled", "no_compile", False)] * bool(args.no_compile)
     return options
@@ -241,9 +246,10 @@ def _scenario_defaults_line(args: argparse.Namespace, scenario: Scenario) -> str
     kept = {k: v for k, v in scenario.learn_defaults.items() if k not in given}
     if not kept:
         return None
-    return (f"{scenario.name}: " + ", ".join(f"{k}={json.dumps(v)}" for k, v in kept.items())
-            + " from the scenario's learn defaults (an option of the command replaces " + ("it)" if len(kept) == 1
-                                                                                         else "them)"))
+    options = {key: option.replace("_", "-") for key, option in _LEARN_SETTING_OPTIONS}
+    return f"{scenario.name}: the scenario's learn defaults " + ", ".join(
+        f"{k}={json.dumps(v)} " + (f"(--{options[k]} to change)" if k in options else "(no option of this command "
+                                   "changes it; --set in a sweep does)") for k, v in kept.items())
 
 
 def _seconds_or_off(text: str) -> float | str:
@@ -288,7 +294,16 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     if line:
         print(line, flush=True)
     try:
-        learner = Learner(scenario, settings, out, resume=args.resume is not None, overwrite=args.overwrite)
+        try:
+            learner = Learner(scenario, settings, out, resume=args.resume is not None, overwrite=args.overwrite)
+        except InvalidArgumentError as exc:
+            if args.scenario is None or not scenario.learn_defaults or not str(exc).startswith("resume: "):
+                raise
+            defaults = ", ".join(f"{k}={json.dumps(v)}" for k, v in scenario.learn_defaults.items())
+            raise InvalidArgumentError(
+                f"{exc}. {scenario.name}'s learn defaults ({defaults}) may be the difference, for a run made before "
+                f"them: give their options as the run had them (--starts 1, say), or --resume {args.resume} "
+                f"alone") from None
         result = learner.run()
     except KeyboardInterrupt:
         print(f"pilco-casadi learn: {_interrupted(out)}", file=sys.stderr)
@@ -375,8 +390,10 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    "policy, keeping the current one only when its objective ends more than 0.5 lower (compete); "
                    f"default {STALL_MODE}")
     p.add_argument("--compete-limit", type=int, default=None, metavar="L",
-                   help="after L competing searches in a row won by the current policy, the next search on a stall "
-                   "starts from fresh policies alone (default: the scenario's learn defaults, else 0: no limit)")
+                   help="with --stall-mode compete: after L competing searches in a row that the current policy won "
+                   "by less than 15 %% of the fresh search's objective (StallSettings.compete_close), the next search "
+                   "on a stall starts from fresh policies alone (default: the scenario's learn defaults, else 0: no "
+                   "limit)")
     p.add_argument("--no-compile", action="store_true",
                    help="evaluate the horizon on CasADi's virtual machine only, without native kernels (slower)")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")

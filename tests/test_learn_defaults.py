@@ -54,7 +54,11 @@ def test_the_learn_command_takes_them_unless_an_option_says_otherwise():
 def test_the_learn_command_names_the_defaults_in_force():
     args, scenario, _ = _learn("cartpole-hardware")
     assert _scenario_defaults_line(args, scenario) == (
-        "cartpole-hardware: starts.n=2 from the scenario's learn defaults (an option of the command replaces it)")
+        "cartpole-hardware: the scenario's learn defaults starts.n=2 (--starts to change)")
+    tol = scenario.replace(learn_defaults={"search.tol": 1e-6, "stall.compete_limit": 3})
+    assert _scenario_defaults_line(args, tol) == (
+        "cartpole-hardware: the scenario's learn defaults search.tol=1e-06 (no option of this command changes it; "
+        "--set in a sweep does), stall.compete_limit=3 (--compete-limit to change)")
     args, scenario, _ = _learn("cartpole-hardware", "--starts", "1")
     assert _scenario_defaults_line(args, scenario) is None
     args, scenario, _ = _learn("cartpole")
@@ -138,3 +142,31 @@ def test_a_sweep_refuses_to_set_the_table_itself(tmp_path):
         with pytest.raises(InvalidArgumentError, match=r"learn_defaults=\{\}: a scenario's defaults of the settings; "
                                                        r"give the settings themselves"):
             SweepSpec(["pendulum"], [0], parse_settings([option]), tmp_path)
+
+
+def test_gp_mpc_on_the_hardware_cartpole_makes_no_second_search_and_a_sweep_is_told_so(tmp_path):
+    _, _, mpc = _learn("cartpole-hardware", "--controller", "mpc")
+    assert (mpc.controller, mpc.starts.n, mpc.handover.mode) == ("mpc", 1, "off")
+    with pytest.raises(InvalidArgumentError, match=r"^starts\.n: expected 1 with GP-MPC .*--set starts\.n=1"):
+        _learn("cartpole-hardware", "--controller", "mpc", "--starts", "2")
+    with pytest.raises(InvalidArgumentError, match=r"starts\.n: expected 1 with GP-MPC .*--set starts\.n=1"):
+        SweepSpec(["cartpole-hardware"], [0], parse_settings(["controller=mpc", "handover.mode=off"]), tmp_path,
+                  base=learn_defaults(), scenario_defaults=True)
+    (run,) = SweepSpec(["cartpole-hardware"], [0], parse_settings(["controller=mpc", "handover.mode=off",
+                                                                    "starts.n=1"]), tmp_path, base=learn_defaults(),
+                       scenario_defaults=True).runs
+    assert (run.settings.controller, run.settings.starts.n) == ("mpc", 1)
+
+
+def test_a_run_made_before_the_defaults_is_resumed_with_its_own_options_and_the_refusal_says_so(tmp_path, capsys):
+    from pilco_casadi.cli import main
+
+    out = str(tmp_path / "old")
+    assert main(["learn", "cartpole-hardware", "--starts", "1", "--trials", "0", "--out", out]) == 0
+    assert main(["learn", "cartpole-hardware", "--trials", "0", "--resume", out]) == 2
+    err = capsys.readouterr().err
+    assert "settings.starts.n: saved 1, now 2. cartpole-hardware's learn defaults (starts.n=2) may be the " \
+           f"difference, for a run made before them: give their options as the run had them (--starts 1, say), or " \
+           f"--resume {out} alone" in err
+    assert main(["learn", "cartpole-hardware", "--starts", "1", "--trials", "0", "--resume", out]) == 0
+    assert main(["learn", "--resume", out]) == 0

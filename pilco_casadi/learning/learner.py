@@ -364,10 +364,9 @@ class Learner:
             json_text(settings.to_dict(), "settings")
         if self._enforces_constraints(scenario, settings):  # before any trial: no policy moves p(x_0)
             _constraints.check_start(scenario.constraints, scenario.state, scenario.mu0, scenario.S0)
-        if settings.starts.n > 1 and (self._enforces_constraints(scenario, settings) or settings.controller == "mpc"):
-            raise InvalidArgumentError(
-                f"starts.n: expected 1 with {'GP-MPC' if settings.controller == 'mpc' else 'chance constraints held'}"
-                f" (several starts are for the unconstrained policy search), got {settings.starts.n}")
+        if settings.starts.n > 1 and self._enforces_constraints(scenario, settings):  # GP-MPC: settings.validate
+            raise InvalidArgumentError(f"starts.n: expected 1 with chance constraints held (several starts are for "
+                                       f"the unconstrained policy search), got {settings.starts.n}")
         self.n_learned = scenario.trials if settings.trials is None else int(settings.trials)
         self.n_total = scenario.random_trials + self.n_learned
         self.records: list[TrialRecord] = []
@@ -683,7 +682,8 @@ class Learner:
         limit = self.settings.stall.compete_limit
         if compete and limit and _competes_lost(self.records, self.settings, self.scenario.steps) >= limit:
             compete = False
-            stall = f"{stall}, and the current policy won the last {limit} competing searches"
+            stall = (f"{stall}, and the current policy won the last {limit} competing search" + "es" * (limit > 1)
+                     + f" by less than {self.settings.stall.compete_close:.0%} of the fresh objective")
         if stall:
             start, kind = _initial_policy(self.scenario, self.rng), "stall"
             self.say(f"  stall: {stall}; the policy search starts from a fresh initial policy"

@@ -56,7 +56,7 @@ from pilco_casadi.moments import horizon as _horizon
 from pilco_casadi.moments.compiled import CompileSettings
 
 __all__ = ["Start", "StartJob", "StartOutcome", "MultiStartResult", "draw_starts", "solve_start", "best_start",
-           "search_from_starts"]
+           "search_from_starts", "compete_gap"]
 
 START_KINDS = ("previous", "stall", "fresh", "perturbed")
 """What a start is: the current policy, the fresh initial policy of a stall restart, a fresh initial policy, a

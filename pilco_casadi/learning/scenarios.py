@@ -155,8 +155,16 @@ def _choice(key: str, value: Any, options: dict[str, Any]) -> str:
     return value
 
 
-_NOT_LEARN_DEFAULTS = {"seed": "a run's seed is its own", "client": "it says where searches run, not what a run "
-                       "computes"}
+_NOT_LEARN_DEFAULTS = {
+    "seed": "a run's seed is its own",
+    "trials": "the scenario's own trials field says it",
+    "stop_when_solved": "the command's --stop-when-solved says it",
+    "evaluation": "the robust criterion is the same for every scenario",
+    "client": "it says where searches run, not what a run computes",
+    "plant": "it says how the plant runs on a machine, not what a run computes",
+    "compile": "it says how the horizon is evaluated on a machine, not what a run computes",
+}
+"""Settings a scenario's ``learn_defaults`` may not change, and why."""
 
 
 def _learn_defaults(value: Any) -> dict[str, Any]:
@@ -172,8 +180,11 @@ def _learn_defaults(value: Any) -> dict[str, Any]:
         for key, item in table.items():
             if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
                 raise InvalidArgumentError(f"learn_defaults: expected keys of the settings such as starts.n, "
-                                           f"got {prefix}{key!r}")
+                                           f"got {(prefix + str(key))!r}")
             if isinstance(item, Mapping):
+                if not item:
+                    raise InvalidArgumentError(f"learn_defaults.{prefix}{key}: an empty table; give its keys, such "
+                                               f"as {prefix}{key}.n = 2, or leave it out")
                 walk(item, f"{prefix}{key}.")
                 continue
             name = prefix + key

@@ -18,6 +18,7 @@ behaviour from before they existed.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -278,6 +279,17 @@ class LearnSettings:
         InvalidArgumentError
             Naming the field, what was expected and what was given.
         """
+        self._check_fields()
+        if self.controller == "mpc" and self.handover.mode != "off":
+            raise InvalidArgumentError("handover.mode: a GP-MPC run (controller = 'mpc') has no searched policy to "
+                                       f"hand over from; expected 'off' (--set handover.mode=off in a sweep), got "
+                                       f"{self.handover.mode!r}")
+        if self.controller == "mpc" and self.starts.n > 1:
+            raise InvalidArgumentError(f"starts.n: expected 1 with GP-MPC (controller = 'mpc'), which makes no policy "
+                                       f"search (--set starts.n=1 in a sweep), got {self.starts.n}")
+
+    def _check_fields(self) -> None:
+        """Check every field on its own (:meth:`validate` checks their combinations too)."""
         if not _is_int(self.seed) or self.seed < 0:
             raise InvalidArgumentError(f"seed: expected a non-negative integer, got {self.seed!r}")
         if self.trials is not None and (not _is_int(self.trials) or self.trials < 0):
@@ -294,10 +306,6 @@ class LearnSettings:
             value.__post_init__()
         if self.controller not in CONTROLLERS:
             raise InvalidArgumentError(f"controller: expected one of {CONTROLLERS}, got {self.controller!r}")
-        if self.controller == "mpc" and self.handover.mode != "off":
-            raise InvalidArgumentError("handover.mode: a GP-MPC run (controller = 'mpc') has no searched policy to "
-                                       f"hand over from; expected 'off' (--set handover.mode=off in a sweep), got "
-                                       f"{self.handover.mode!r}")
         if not isinstance(self.stop_when_solved, (bool, np.bool_)):
             raise InvalidArgumentError(f"stop_when_solved: expected True or False, got {self.stop_when_solved!r}")
         if not isinstance(self.on_plant_failure, str) or self.on_plant_failure not in PLANT_FAILURE_MODES:
@@ -308,15 +316,15 @@ class LearnSettings:
                                        f"got {type(self.client).__name__}")
 
     def with_changes(self, changes: Mapping[str, Any] | Iterable[tuple[str, Any]], where: str = "") -> LearnSettings:
-        """A copy with some settings changed by key, validated.
+        """A copy with some settings changed by key, validated once all of them are made.
 
         Parameters
         ----------
         changes : key -> value, or (key, value) pairs in order; a key is a field of the settings tree, dotted
             for its branches (``trials``, ``starts.n``, ``search.max_iter``, ``handover.mode``, ...; not
-            ``client``, which says where searches run, not what a run computes). ``handover.*`` keys are
-            applied first, so a change to ``controller = "mpc"`` may come with ``handover.mode = "off"`` in
-            either order.
+            ``client``, which says where searches run, not what a run computes). Each branch checks its own
+            values as it changes; what concerns several branches (GP-MPC without a hand-over, say) is checked on
+            the result, so the order of the changes does not matter.
         where : prefix of the key in error messages (``"--set "``, ``"learn_defaults."``)
 
         Returns
@@ -327,19 +335,33 @@ class LearnSettings:
         ------
         InvalidArgumentError
             ``<where><key>=<value>: ...`` naming an unknown key (with the known ones) or why the value is
-            refused.
+            refused, with the key in its ``key`` attribute; or the message of :meth:`validate` for a
+            combination that the result refuses (``key`` None).
         """
-        items = list(changes.items()) if isinstance(changes, Mapping) else list(changes)
-        settings = self
-        for key, value in sorted(items, key=lambda change: not str(change[0]).startswith("handover.")):
+        items = list(changes.items()) if isinstance(changes, Mapping) else \
+            None if isinstance(changes, (str, bytes)) else list(changes)
+        if items is None or not all(isinstance(c, tuple) and len(c) == 2 for c in items):
+            raise InvalidArgumentError(f"changes: expected a mapping of settings keys to values or (key, value) "
+                                       f"pairs, got {changes!r}")
+        settings = copy.copy(self)  # the branches are replaced, never changed in place
+        for key, value in items:
             try:
                 if not isinstance(key, str) or not key:
                     raise InvalidArgumentError("expected a key of the settings, such as starts.n")
-                settings = _replace_path(settings, key.split("."), key)(value)
+                head, *rest = key.split(".")
+                if head not in _fields(LearnSettings) or head in _NOT_CHANGED:
+                    raise InvalidArgumentError(
+                        f"unknown key; known keys are {sorted(_fields(LearnSettings) - set(_NOT_CHANGED))}")
+                if not rest and dataclasses.is_dataclass(getattr(settings, head)):
+                    raise InvalidArgumentError(f"a branch of the settings, not a value; give one of its keys, such "
+                                               f"as {key}.{sorted(_fields(type(getattr(settings, head))))[0]}")
+                setattr(settings, head, _replace_path(getattr(settings, head), rest, key)(value) if rest else value)
+                if not rest:
+                    settings._check_fields()  # a value of the top level: its own check, here, by its key
             except (InvalidArgumentError, TypeError, ValueError) as exc:
-                raise InvalidArgumentError(f"{where}{key}={json.dumps(_plain(value))}: {exc}") from exc
-        if settings is self:
-            settings = dataclasses.replace(self)
+                err = InvalidArgumentError(f"{where}{key}={json.dumps(_plain(value), default=repr)}: {exc}")
+                err.key = key  # type: ignore[attr-defined]
+                raise err from exc
         settings.validate()
         return settings
 
@@ -401,10 +423,13 @@ is not a setting of what a run computes."""
 
 
 def _replace_path(obj: Any, path: list[str], key: str) -> Any:
-    """A function value -> a copy of ``obj`` with the field at ``path`` set to value (dataclasses all the way)."""
+    """A function value -> a copy of the branch ``obj`` with the field at ``path`` set to value (dataclasses all
+    the way; each validates itself)."""
     head, rest = path[0], path[1:]
-    if (isinstance(obj, type) or not dataclasses.is_dataclass(obj) or head not in _fields(type(obj))
-            or head in _NOT_CHANGED):
+    if isinstance(obj, type) or not dataclasses.is_dataclass(obj):  # a key one level too deep
+        parent = key[:-len(".".join(path)) - 1]
+        raise InvalidArgumentError(f"unknown key; {parent} is a value, not a branch of the settings")
+    if head not in _fields(type(obj)) or head in _NOT_CHANGED:
         known = sorted(_fields(type(obj)) - set(_NOT_CHANGED)) if dataclasses.is_dataclass(obj) else []
         where = "" if obj.__class__ is LearnSettings else f" of {obj.__class__.__name__}"
         raise InvalidArgumentError(f"unknown key{where}; known keys are {known}")

@@ -1,5 +1,6 @@
 """Algorithm 1 end to end: the pendulum swing-up is learned on its FMU; the pieces behave as specified."""
 
+import dataclasses
 import io
 import json
 import os
@@ -183,7 +184,7 @@ def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_curr
 
 
 def test_the_competing_searches_a_stuck_policy_won_in_a_row_are_counted_from_the_records():
-    from pilco_casadi.learning.learner import _competes_lost
+    from pilco_casadi.learning.learner import TrialRecord, _competes_lost
 
     def won(index, cost, gap=0.05, start="previous"):  # the current policy won by 5 % of the fresh objective
         rec = _record(index, cost, start=start)
@@ -199,13 +200,18 @@ def test_the_competing_searches_a_stuck_policy_won_in_a_row_are_counted_from_the
     assert [_competes_lost(row[:k], st) for k in range(2, 7)] == [0, 0, 1, 2, 3]
     # a stall search that restarted (the fresh policy won, or the limit made it restart) ends the row
     assert _competes_lost([*row, _record(6, 20.0, start="stall")], st) == 0
-    # and so does a learned trial that was not searched on a stall (here: the costs moved apart)
-    assert _competes_lost([*row[:4], _record(4, 12.0), won(5, 11.0)], st) == 0
+    # and so does a learned trial that was not searched on a stall (trial 5: the costs of trials 3-4 moved apart)
+    assert _competes_lost([*row[:4], won(4, 12.0)], st) == 2
+    assert _competes_lost([*row[:4], won(4, 12.0), won(5, 11.0)], st) == 0
     # and a win by more than compete_close: a policy predicted far better than any fresh one is no stuck one
     assert _competes_lost([*row, won(6, 20.0, gap=0.2)], st) == 0
     assert _competes_lost([*row[:5], won(5, 20.0, gap=0.2)], LearnSettings(stall=StallSettings(
         trials=2, mode="compete", compete_limit=2, compete_close=0.25))) == 3
     assert _competes_lost([*row[:5], won(5, 20.0, gap=None)], st) == 0  # a record from before the gap existed
+    # the gap is part of the record a checkpoint stores, so a resumed run counts the same row
+    stored = [TrialRecord.from_dict(json.loads(json.dumps(dataclasses.asdict(r)))) for r in row]
+    assert [r.compete_gap for r in stored] == [None, None, None, 0.05, 0.05, 0.05]
+    assert _competes_lost(stored, st) == 3
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="stall.compete_limit"):
             StallSettings(compete_limit=bad)
@@ -230,8 +236,8 @@ def test_at_the_compete_limit_the_stall_search_restarts_from_fresh_policies_alon
     for a, b in zip(restart.trajectories, limited.trajectories):  # the run that mode = "restart" makes
         np.testing.assert_array_equal(a.states, b.states)
     np.testing.assert_array_equal(restart.theta, limited.theta)
-    assert "and the current policy won the last 1 competing searches; the policy search starts from a fresh " \
-           "initial policy\n" in log.getvalue()
+    assert "and the current policy won the last 1 competing search by less than 15% of the fresh objective; the " \
+           "policy search starts from a fresh initial policy\n" in log.getvalue()
 
 
 LINEAR_QUADRATIC_PENDULUM = """

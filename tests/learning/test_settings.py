@@ -72,6 +72,22 @@ def test_settings_change_by_key_in_order_with_the_hand_over_first():
     base = LearnSettings(handover=HandoverSettings(mode="lqr"))
     mpc = base.with_changes([("controller", "mpc"), ("handover.mode", "off")])
     assert (mpc.controller, mpc.handover.mode) == ("mpc", "off")
+    # the result is checked, not each step: back from GP-MPC in either order as well
+    for changes in ([("controller", "policy"), ("handover.mode", "lqr")], [("handover.mode", "lqr"),
+                                                                           ("controller", "policy")]):
+        assert mpc.with_changes(changes) == base
+    with pytest.raises(InvalidArgumentError, match=r"^handover\.mode: a GP-MPC run") as info:
+        base.with_changes({"controller": "mpc"})
+    assert getattr(info.value, "key", None) is None  # a combination, not one bad value
+    with pytest.raises(InvalidArgumentError, match=r"^trials=-1: trials: expected None or") as info:
+        base.with_changes({"trials": -1})
+    assert info.value.key == "trials"
+    with pytest.raises(InvalidArgumentError, match=r"^starts\.n=\"<object.*: starts\.n: expected a positive"):
+        base.with_changes({"starts.n": object()})  # a value JSON cannot write is named all the same
+    with pytest.raises(InvalidArgumentError, match=r"^trials\.n=2: unknown key; trials is a value, not a branch"):
+        base.with_changes({"trials.n": 2})
+    with pytest.raises(InvalidArgumentError, match=r"^changes: expected a mapping of settings keys"):
+        base.with_changes("starts.n=2")  # type: ignore[arg-type]
     assert base.with_changes({"starts.n": 2, "search.max_iter": 40}).to_dict() == LearnSettings.from_dict(
         {**base.to_dict(), "starts": {"n": 2, "perturbation": 0.1},
          "search": {**base.to_dict()["search"], "max_iter": 40}}).to_dict()
