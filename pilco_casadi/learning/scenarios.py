@@ -598,8 +598,9 @@ def _cartpole_hardware() -> Scenario:
 
     The learn command makes two policy searches per learned trial here (``learn_defaults``, ``starts.n = 2``):
     over seeds 20-59, 37 of 40 runs ended robust with two against 33 of 40 with one (on the tuning seeds 20-29,
-    10 of 10 against 9 of 10), after a median of 15-17.5 s of experience against 16.25-22.5 s (the README's
-    figures). Its second search doubles the processor time of a trial, which this small task affords.
+    10 of 10 against 9 of 10), after a median of 15-17.5 s of experience against 16.25-22.5 s; on the seeds 60-79,
+    measured after the change, 18 of 20 (the README's figures). Its second search doubles the processor time of a
+    trial, which this small task affords.
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)

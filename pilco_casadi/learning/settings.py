@@ -96,7 +96,9 @@ class StallSettings:
         (``cartpole-hardware`` seed 23 with one search: 4.84 against 20.75; pendubot seed 24: 26.1 against
         34.9). A learned trial between two competing searches that is not searched on a stall, or whose current
         policy won by more, ends the row. The count follows from the records (``TrialRecord.compete_gap``), so
-        a resumed run counts as the run did.
+        a resumed run counts as the run did. Off by default: with L = 3 two of those three seeds end robust, but
+        on the unseen seeds 60-79 it changed two runs, one for the better and one for the worse (a policy that
+        was slowly improving was thrown away; the README's figures).
     compete_close : see ``compete_limit``: a share of the best fresh start's objective, (J_fresh - J_current) /
         |J_fresh|, a finite number > 0
     """
