@@ -231,7 +231,8 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
     return {
         "defaults": args.defaults, "changes": dict(spec.settings[0].changes),
         # the scenario's own changes to the learn defaults under them (``Scenario.learn_defaults``), which ``changes``
-        # does not show: two searches per trial for cartpole-hardware from 6721271 on
+        # does not show (a key of ``changes`` replaces the same key here): two searches per trial for
+        # cartpole-hardware from 6721271 on
         "scenario_defaults": spec.runs[0].scenario.learn_defaults if spec.scenario_defaults else {},
         "settings": {**{k: getattr(args, k) for k in ("trials", "centres", "b0")}, **options_of(args)},
         "targets": targets_of(spec.scenarios[0], runs),

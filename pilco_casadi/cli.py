@@ -215,8 +215,9 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         scenario = scenario.replace(**changes)
     # the learn command's defaults with the scenario's own (Scenario.learn_defaults), then the options given
     options = _option_settings(args)
+    defaults = learn_defaults(EVALUATE_ROLLOUTS, scenario)  # a bad scenario default is named as the scenario's
     try:
-        settings = learn_defaults(EVALUATE_ROLLOUTS, scenario).with_changes([(key, value) for key, _, value in options])
+        settings = defaults.with_changes([(key, value) for key, _, value in options])
     except InvalidArgumentError as exc:  # a bad value: named by its option, with the setting's own reason
         by_key = {key: (option, value) for key, option, value in options}
         if getattr(exc, "key", None) not in by_key:
@@ -250,6 +251,22 @@ def _scenario_defaults_line(args: argparse.Namespace, scenario: Scenario) -> str
     return f"{scenario.name}: the scenario's learn defaults " + ", ".join(
         f"{k}={json.dumps(v)} " + (f"(--{options[k]} to change)" if k in options else "(no option of this command "
                                    "changes it; --set in a sweep does)") for k, v in kept.items())
+
+
+def _resume_hint(args: argparse.Namespace, scenario: Scenario, message: str) -> str | None:
+    """For a refused resume whose differences include a learn default of the scenario that no option replaced:
+    how to continue a run made before that default (None otherwise)."""
+    if args.scenario is None or not message.startswith("resume: "):
+        return None
+    given = {key for key, _, _ in _option_settings(args)}
+    differ = [k for k in scenario.learn_defaults if k not in given and f"settings.{k}:" in message]
+    if not differ:
+        return None
+    options = {key: option.replace("_", "-") for key, option in _LEARN_SETTING_OPTIONS}
+    how = ", ".join(f"--{options[k]}" if k in options else k for k in differ)
+    values = ", ".join(f"{k}={json.dumps(scenario.learn_defaults[k])}" for k in differ)
+    return (f"{scenario.name}'s learn defaults ({values}) differ from the run's, made before them: give them as the "
+            f"run had them ({how}), or --resume {args.resume} alone")
 
 
 def _seconds_or_off(text: str) -> float | str:
@@ -297,13 +314,10 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         try:
             learner = Learner(scenario, settings, out, resume=args.resume is not None, overwrite=args.overwrite)
         except InvalidArgumentError as exc:
-            if args.scenario is None or not scenario.learn_defaults or not str(exc).startswith("resume: "):
+            hint = _resume_hint(args, scenario, str(exc))
+            if hint is None:
                 raise
-            defaults = ", ".join(f"{k}={json.dumps(v)}" for k, v in scenario.learn_defaults.items())
-            raise InvalidArgumentError(
-                f"{exc}. {scenario.name}'s learn defaults ({defaults}) may be the difference, for a run made before "
-                f"them: give their options as the run had them (--starts 1, say), or --resume {args.resume} "
-                f"alone") from None
+            raise InvalidArgumentError(f"{exc}. {hint}") from None
         result = learner.run()
     except KeyboardInterrupt:
         print(f"pilco-casadi learn: {_interrupted(out)}", file=sys.stderr)

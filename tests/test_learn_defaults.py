@@ -98,6 +98,12 @@ def test_a_toml_scenario_gives_them_as_a_table_with_dotted_keys(tmp_path, capsys
     assert (settings.starts.n, settings.search.max_iter, settings.stall.trials) == (2, 40, 0)
 
 
+def test_a_bad_default_of_the_scenario_is_named_as_the_scenarios_even_beside_its_option():
+    bad = get_scenario("pendulum").replace(learn_defaults={"search.max_iter": 0})
+    with pytest.raises(InvalidArgumentError, match=r"^pendulum: learn_defaults\.search\.max_iter=0: max_iter"):
+        learn_defaults(scenario=bad)
+
+
 @pytest.mark.parametrize("table, message", [
     ('[learn_defaults]\nstarts.m = 2\n', r"^my-pendulum: learn_defaults\.starts\.m=2: unknown key of StartSettings"),
     ('[learn_defaults]\nstarts.n = 0\n', r"^my-pendulum: learn_defaults\.starts\.n=0: starts\.n: expected a "
@@ -165,8 +171,11 @@ def test_a_run_made_before_the_defaults_is_resumed_with_its_own_options_and_the_
     assert main(["learn", "cartpole-hardware", "--starts", "1", "--trials", "0", "--out", out]) == 0
     assert main(["learn", "cartpole-hardware", "--trials", "0", "--resume", out]) == 2
     err = capsys.readouterr().err
-    assert "settings.starts.n: saved 1, now 2. cartpole-hardware's learn defaults (starts.n=2) may be the " \
-           f"difference, for a run made before them: give their options as the run had them (--starts 1, say), or " \
-           f"--resume {out} alone" in err
+    assert "settings.starts.n: saved 1, now 2. cartpole-hardware's learn defaults (starts.n=2) differ from the " \
+           f"run's, made before them: give them as the run had them (--starts), or --resume {out} alone" in err
+    # a refusal that has nothing to do with the defaults has no such hint
+    assert main(["learn", "cartpole-hardware", "--starts", "1", "--trials", "0", "--max-iter", "7", "--resume",
+                 out]) == 2
+    assert "learn defaults" not in capsys.readouterr().err
     assert main(["learn", "cartpole-hardware", "--starts", "1", "--trials", "0", "--resume", out]) == 0
     assert main(["learn", "--resume", out]) == 0

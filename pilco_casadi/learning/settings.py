@@ -342,7 +342,7 @@ class LearnSettings:
         """
         items = list(changes.items()) if isinstance(changes, Mapping) else \
             None if isinstance(changes, (str, bytes)) else list(changes)
-        if items is None or not all(isinstance(c, tuple) and len(c) == 2 for c in items):
+        if items is None or not all(isinstance(c, (tuple, list)) and len(c) == 2 for c in items):
             raise InvalidArgumentError(f"changes: expected a mapping of settings keys to values or (key, value) "
                                        f"pairs, got {changes!r}")
         settings = copy.copy(self)  # the branches are replaced, never changed in place
