@@ -351,12 +351,7 @@ class LearnSettings:
                 if not isinstance(key, str) or not key:
                     raise InvalidArgumentError("expected a key of the settings, such as starts.n")
                 head, *rest = key.split(".")
-                if head not in _fields(LearnSettings) or head in _NOT_CHANGED:
-                    raise InvalidArgumentError(
-                        f"unknown key; known keys are {sorted(_fields(LearnSettings) - set(_NOT_CHANGED))}")
-                if not rest and dataclasses.is_dataclass(getattr(settings, head)):
-                    raise InvalidArgumentError(f"a branch of the settings, not a value; give one of its keys, such "
-                                               f"as {key}.{sorted(_fields(type(getattr(settings, head))))[0]}")
+                _check_key(settings, head, bool(rest), key)
                 setattr(settings, head, _replace_path(getattr(settings, head), rest, key)(value) if rest else value)
                 if not rest:
                     settings._check_fields()  # a value of the top level: its own check, here, by its key
@@ -424,6 +419,18 @@ _NOT_CHANGED = ("client",)
 is not a setting of what a run computes."""
 
 
+def _check_key(obj: Any, head: str, deeper: bool, key: str) -> None:
+    """Refuse ``head`` as a field of the settings dataclass ``obj`` in ``key``: unknown, or (with nothing
+    ``deeper`` in the key) a branch where a value is meant."""
+    if head not in _fields(type(obj)) or head in _NOT_CHANGED:
+        where = "" if obj.__class__ is LearnSettings else f" of {obj.__class__.__name__}"
+        known = sorted(_fields(type(obj)) - set(_NOT_CHANGED))
+        raise InvalidArgumentError(f"unknown key{where}; known keys are {known}")
+    if not deeper and dataclasses.is_dataclass(getattr(obj, head)):
+        raise InvalidArgumentError(f"a branch of the settings, not a value; give one of its keys, such as "
+                                   f"{key}.{sorted(_fields(type(getattr(obj, head))))[0]}")
+
+
 def _replace_path(obj: Any, path: list[str], key: str) -> Any:
     """A function value -> a copy of the branch ``obj`` with the field at ``path`` set to value (dataclasses all
     the way; each validates itself)."""
@@ -431,14 +438,8 @@ def _replace_path(obj: Any, path: list[str], key: str) -> Any:
     if isinstance(obj, type) or not dataclasses.is_dataclass(obj):  # a key one level too deep
         parent = key[:-len(".".join(path)) - 1]
         raise InvalidArgumentError(f"unknown key; {parent} is a value, not a branch of the settings")
-    if head not in _fields(type(obj)) or head in _NOT_CHANGED:
-        known = sorted(_fields(type(obj)) - set(_NOT_CHANGED)) if dataclasses.is_dataclass(obj) else []
-        where = "" if obj.__class__ is LearnSettings else f" of {obj.__class__.__name__}"
-        raise InvalidArgumentError(f"unknown key{where}; known keys are {known}")
+    _check_key(obj, head, bool(rest), key)
     if not rest:
-        if dataclasses.is_dataclass(getattr(obj, head)):
-            raise InvalidArgumentError(f"a branch of the settings, not a value; give one of its keys, such as "
-                                       f"{key}.{sorted(_fields(type(getattr(obj, head))))[0]}")
         return lambda value: _replace(obj, head, value)
     inner = _replace_path(getattr(obj, head), rest, key)
     return lambda value: _replace(obj, head, inner(value))
