@@ -149,6 +149,9 @@ _LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.metho
                           ("controller", "controller"), ("mpc.horizon", "mpc_horizon"))
 """(settings key, option) of the learn command's options that set one setting each, when given."""
 
+_FLAG_OF_SETTING = {key: "--" + option.replace("_", "-") for key, option in _LEARN_SETTING_OPTIONS}
+"""The learn command's option of each settings key that one sets."""
+
 _LEARN_RUN_OPTIONS = (*(option for _, option in _LEARN_SETTING_OPTIONS), "random_trials", "centres", "start_spread",
                       "horizon_start", "stop_when_solved", "no_compile")
 """The learn command's options that say what a run computes (refused with ``--resume DIR`` alone): the settings
@@ -239,31 +242,35 @@ def _option_settings(args: argparse.Namespace) -> list[tuple[str, str, Any]]:
     return options
 
 
+def _defaults_in_force(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
+    """The scenario's learn defaults that no option of the command replaced (none for a resume of the
+    checkpoint's settings alone)."""
+    if args.scenario is None:
+        return {}
+    given = {key for key, _, _ in _option_settings(args)}
+    return {k: v for k, v in scenario.learn_defaults.items() if k not in given}
+
+
 def _scenario_defaults_line(args: argparse.Namespace, scenario: Scenario) -> str | None:
     """The line naming the scenario's learn defaults that no option replaced (None when there are none)."""
-    if args.scenario is None:
-        return None  # a resume of the checkpoint's settings
-    given = {key for key, _, _ in _option_settings(args)}
-    kept = {k: v for k, v in scenario.learn_defaults.items() if k not in given}
+    kept = _defaults_in_force(args, scenario)
     if not kept:
         return None
-    options = {key: option.replace("_", "-") for key, option in _LEARN_SETTING_OPTIONS}
     return f"{scenario.name}: the scenario's learn defaults " + ", ".join(
-        f"{k}={json.dumps(v)} " + (f"(--{options[k]} to change)" if k in options else "(no option of this command "
-                                   "changes it; --set in a sweep does)") for k, v in kept.items())
+        f"{k}={json.dumps(v)} " + (f"({_FLAG_OF_SETTING[k]} to change)" if k in _FLAG_OF_SETTING else
+                                   "(no option of this command changes it; --set in a sweep does)")
+        for k, v in kept.items())
 
 
 def _resume_hint(args: argparse.Namespace, scenario: Scenario, message: str) -> str | None:
     """For a refused resume whose differences include a learn default of the scenario that no option replaced:
     how to continue a run made before that default (None otherwise)."""
-    if args.scenario is None or not message.startswith("resume: "):
+    if not message.startswith("resume: "):
         return None
-    given = {key for key, _, _ in _option_settings(args)}
-    differ = [k for k in scenario.learn_defaults if k not in given and f"settings.{k}:" in message]
+    differ = [k for k in _defaults_in_force(args, scenario) if f"settings.{k}:" in message]
     if not differ:
         return None
-    options = {key: option.replace("_", "-") for key, option in _LEARN_SETTING_OPTIONS}
-    how = ", ".join(f"--{options[k]}" if k in options else k for k in differ)
+    how = ", ".join(_FLAG_OF_SETTING.get(k, k) for k in differ)
     values = ", ".join(f"{k}={json.dumps(scenario.learn_defaults[k])}" for k in differ)
     return (f"{scenario.name}'s learn defaults ({values}) differ from the run's, made before them: give them as the "
             f"run had them ({how}), or --resume {args.resume} alone")
