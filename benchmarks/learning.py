@@ -75,7 +75,7 @@ import numpy as np
 
 from pilco_casadi._util.files import atomic_write_text
 from pilco_casadi.cli import learn_defaults
-from pilco_casadi.learning import LearnSettings
+from pilco_casadi.learning import ROBUST_RATE, LearnSettings
 from pilco_casadi.learning import checkpoint as ckpt
 from pilco_casadi.learning.evaluation import success_rate
 from pilco_casadi.learning.runs import load_policy
@@ -170,17 +170,27 @@ def _median(values: list) -> float | None:
     return statistics.median(values) if values else None
 
 
-def targets_of(name: str, runs: list[dict]) -> dict | None:
+def judged_experience(run: dict, stop_rate: float = ROBUST_RATE) -> float | None:
+    """The experience (s) up to the policy that a run's figures judge, None when the run counts as not robust: the
+    first robust policy, where a run of the learn defaults stops; with a stop rate above :data:`ROBUST_RATE`
+    (``LearnSettings.stop_rate``) the run goes on past it, and its figures judge the policy it ends with (the one
+    whose held-out success is measured): the run's whole experience when that policy is robust."""
+    if stop_rate == ROBUST_RATE:
+        return run.get("experience_to_robust_s")
+    return run["experience_s"] if run.get("final_robust") else None
+
+
+def targets_of(name: str, runs: list[dict], stop_rate: float = ROBUST_RATE) -> dict | None:
     """The issue's targets of scenario ``name`` against the runs (None for a scenario without targets)."""
     target = TARGETS.get(name)
     if target is None:
         return None
-    robust = [r for r in runs if r["experience_to_robust_s"] is not None]
+    robust = [r for r in runs if judged_experience(r, stop_rate) is not None]
     success = [r["held_out_success_20"] for r in robust]
     measured = {
         "robust": f"{len(robust)}/{len(runs)}",
         "min_success": min(success) if success and None not in success else None,
-        "median_experience_s": _median([r["experience_to_robust_s"] for r in robust]),
+        "median_experience_s": _median([judged_experience(r, stop_rate) for r in robust]),
         "median_wall_s": _median([r["wall_s"] for r in runs]),
     }
     met = {
@@ -216,6 +226,7 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
         runs.append({
             "seed": row["seed"], "solved": row["solved"], "experience_to_solve_s": row["experience_to_solve_s"],
             "experience_to_robust_s": row["experience_to_robust_s"], "wall_s": row["wall_s"],
+            "experience_s": row["experience_s"], "final_robust": row["robust"],
             "reused": row["run"] in result.skipped, "resumed": bool(row.get("resumed_from")),
             "median_search_wall_s": statistics.median(searches) if searches else None,
             "success_rate_20": row["success_rate"], "success_rates": row.get("success_rates", {}),
@@ -228,14 +239,15 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
             "run_dir": str(spec.out / row["run"]),
         })
     solved = [r for r in runs if r["solved"]]
+    stop_rate = spec.runs[0].settings.stop_rate
     return {
-        "defaults": args.defaults, "changes": dict(spec.settings[0].changes),
+        "defaults": args.defaults, "changes": dict(spec.settings[0].changes), "stop_rate": stop_rate,
         # the scenario's own changes to the learn defaults under them (``Scenario.learn_defaults``), which ``changes``
         # does not show (a key of ``changes`` replaces the same key here): two searches per trial for
         # cartpole-hardware from 6721271 on
         "scenario_defaults": spec.runs[0].scenario.learn_defaults if spec.scenario_defaults else {},
         "settings": {**{k: getattr(args, k) for k in ("trials", "centres", "b0")}, **options_of(args)},
-        "targets": targets_of(spec.scenarios[0], runs),
+        "targets": targets_of(spec.scenarios[0], runs, stop_rate),
         "workers": result.workers, "cluster": result.cluster, "sweep": str(spec.out / "sweep.json"),
         "reused_seeds": [r["seed"] for r in runs if r["reused"]],
         "resumed_seeds": [r["seed"] for r in runs if r["resumed"] and not r["reused"]],
@@ -304,12 +316,12 @@ def table(keys: list[str], data: dict) -> str:
         if key not in data:
             raise SystemExit(f"--table: no entry {key!r} in learning.json; it has {sorted(data)}")
         e = data[key]
-        runs = e["runs"]
-        robust = [r for r in runs if r.get("experience_to_robust_s") is not None]
-        exp = [r["experience_to_robust_s"] for r in robust]
+        runs, stop_rate = e["runs"], e.get("stop_rate", ROBUST_RATE)
+        exp = [x for x in (judged_experience(r, stop_rate) for r in runs) if x is not None]
+        robust = [r for r in runs if judged_experience(r, stop_rate) is not None]
         wall = [r["wall_s"] for r in runs if r["wall_s"] is not None]
         held = [r.get("held_out_success_20") for r in runs]
-        failed = [str(r["seed"]) for r in runs if r.get("experience_to_robust_s") is None]
+        failed = [str(r["seed"]) for r in runs if judged_experience(r, stop_rate) is None]
         seeds = ",".join(str(r["seed"]) for r in runs)
         exp_text = "-" if not exp else f"{_s(statistics.median(exp))} ({min(exp):g}-{max(exp):g})"
         wall_text = "-" if not wall else f"{statistics.median(wall):.0f} s ({min(wall):.0f}-{max(wall):.0f})"
@@ -328,18 +340,19 @@ def pooled(keys: list[str], data: dict, min_success: float = 0.95) -> str:
     robust policy and the median wall time."""
     if len(set(keys)) != len(keys):
         raise SystemExit(f"--pool: an entry given twice: {keys}")
-    runs = []
+    runs, exp = [], []
     for key in keys:
         if key not in data:
             raise SystemExit(f"--pool: no entry {key!r} in learning.json; it has {sorted(data)}")
         runs += data[key]["runs"]
+        exp += [judged_experience(r, data[key].get("stop_rate", ROBUST_RATE)) for r in data[key]["runs"]]
     if not runs:
         raise SystemExit(f"--pool: the entries {keys} hold no runs")
-    robust = [r for r in runs if r.get("experience_to_robust_s") is not None]
+    robust = [r for r, x in zip(runs, exp, strict=True) if x is not None]
     held = [r.get("held_out_success_20") or 0.0 for r in runs]
     good = [r for r in robust if (r.get("held_out_success_20") or 0.0) >= min_success]
     wall = [r["wall_s"] for r in runs if r["wall_s"] is not None]
-    exp = [r["experience_to_robust_s"] for r in robust]
+    exp = [x for x in exp if x is not None]
     seeds = sorted(r["seed"] for r in runs)
     spans = _spans(seeds)
     return (f"{len(runs)} runs (seeds {spans}): {len(robust)} robust, {len(good)} of them at least "

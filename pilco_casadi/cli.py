@@ -145,7 +145,8 @@ _LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.metho
                           ("search.constraints", "constraints"), ("on_plant_failure", "on_plant_failure"),
                           ("stall.trials", "stall_trials"), ("stall.mode", "stall_mode"),
                           ("stall.compete_limit", "compete_limit"),
-                          ("evaluation.rollouts", "evaluate"), ("starts.n", "starts"), ("handover.mode", "handover"),
+                          ("evaluation.rollouts", "evaluate"), ("stop_rate", "stop_rate"), ("starts.n", "starts"),
+                          ("handover.mode", "handover"),
                           ("controller", "controller"), ("mpc.horizon", "mpc_horizon"))
 """(settings key, option) of the learn command's options that set one setting each, when given."""
 
@@ -216,6 +217,9 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         changes["horizon_start_s"] = None if args.horizon_start == "off" else args.horizon_start
     if changes:
         scenario = scenario.replace(**changes)
+    if args.stop_rate is not None and not args.stop_when_solved:
+        raise InvalidArgumentError(f"--stop-rate {args.stop_rate:g}: the rate at which --stop-when-solved stops; "
+                                   f"give --stop-when-solved too, or drop it")
     # the learn command's defaults with the scenario's own (Scenario.learn_defaults), then the options given
     options = _option_settings(args)
     defaults = learn_defaults(EVALUATE_ROLLOUTS, scenario)  # a bad scenario default is named as the scenario's
@@ -398,7 +402,12 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    f"the paper's Algorithm 1); default {HANDOVER}")
     p.add_argument("--stop-when-solved", action="store_true",
                    help="stop after the first learned trial whose policy is robust (success >= 0.9 over the "
-                   "--evaluate rollouts); with --evaluate 0 after the first solved trial")
+                   "--evaluate rollouts; --stop-rate for another rate); with --evaluate 0 after the first solved "
+                   "trial")
+    p.add_argument("--stop-rate", type=float, default=None, metavar="R",
+                   help="with --stop-when-solved: stop at the first policy that solves at least this share of the "
+                   "--evaluate rollouts, in (0, 1] (default: the scenario's learn defaults, else 0.9, a robust "
+                   "policy; 1: every rollout solved)")
     p.add_argument("--on-plant-failure", choices=["continue", "stop"], default=None,
                    help="after a trial in which the FMU failed: go on learning (default) or stop the run")
     p.add_argument("--stall-trials", type=int, default=None, metavar="K",

@@ -618,13 +618,16 @@ class Learner:
                  f"{', robust' if _evaluation.is_robust(ev.rate) else ''}) in {rec.evaluation_wall_s:.1f} s")
 
     def _stop_when_solved(self, rec: TrialRecord) -> str | None:
-        """Why the run stops after this trial with ``stop_when_solved`` (None: it goes on): its policy is
-        robust when the run evaluates its policies, else the trial was solved."""
+        """Why the run stops after this trial with ``stop_when_solved`` (None: it goes on): its policy solved at
+        least ``stop_rate`` of its evaluation rollouts (is robust, by default) when the run evaluates its
+        policies, else the trial was solved."""
         if self.settings.evaluation.rollouts > 0:
-            if _evaluation.is_robust(rec.success_rate):
-                return (f"trial {rec.index}'s policy is robust: success {rec.success_rate:.2f} over "
-                        f"{self.settings.evaluation.rollouts} fresh rollouts (stop_when_solved)")
-            return None
+            rate, stop = rec.success_rate, self.settings.stop_rate
+            if rate is None or rate < stop:
+                return None
+            what = "is robust" if stop == ROBUST_RATE else f"reached the stop rate {stop:g}"
+            return (f"trial {rec.index}'s policy {what}: success {rate:.2f} over "
+                    f"{self.settings.evaluation.rollouts} fresh rollouts (stop_when_solved)")
         return f"trial {rec.index} solved the task (stop_when_solved)" if rec.solved else None
 
     def _mpc_trial(self, gp: Any, gp_wall: float) -> TrialRecord:
@@ -944,6 +947,11 @@ class Learner:
             outcome += ("; no policy robust" if robust is None else
                         f"; robust (success >= {ROBUST_RATE:g} over {self.settings.evaluation.rollouts} fresh "
                         f"rollouts) after {robust:.1f} s")
+            stop = self.settings.stop_rate
+            if self.settings.stop_when_solved and stop != ROBUST_RATE:
+                at = next((r for r in self.records if r.success_rate is not None and r.success_rate >= stop), None)
+                outcome += (f"; no policy at the stop rate {stop:g}" if at is None else
+                            f"; at the stop rate {stop:g} after {at.experience_s:.1f} s")
         self.say(f"[{self.scenario.name}] {outcome}; wall time {result.wall_s:.0f} s"
                  + ("" if self.resumed_from is None else f" ({time.perf_counter() - self._t_start:.0f} s in this call)"
                     if ran else " (recorded; this call ran no trial)"))

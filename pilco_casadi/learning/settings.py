@@ -247,8 +247,15 @@ class LearnSettings:
         ``"mpc"`` (GP-MPC on the trial's model, :mod:`pilco_casadi.learning.mpc`, with no policy search)
     mpc : the GP-MPC controller's settings (used with ``controller = "mpc"``)
     stop_when_solved : stop after the first solved learned trial; with ``evaluation.rollouts > 0``, after the
-        first learned trial whose policy is robust (success rate >= :data:`ROBUST_RATE`) instead (a GP-MPC run
-        is not evaluated: it stops at its first solved trial)
+        first learned trial whose policy solves at least ``stop_rate`` of its evaluation rollouts instead (a
+        GP-MPC run is not evaluated: it stops at its first solved trial)
+    stop_rate : the success rate over the evaluation rollouts at which ``stop_when_solved`` stops a run that
+        evaluates its policies, in (0, 1]: :data:`ROBUST_RATE` (the default: the first robust policy), or higher
+        for a policy that is more likely robust on start states it has not met. The rate that stopped a run
+        was selected on those rollouts, so it is biased upwards: of the robust final policies of
+        ``cartpole-hardware`` (seeds 20-79) stopped at 18 or 19 of 20, 19 of 40 solve at least 19 of 20 held-out
+        rollouts, and of those stopped at 20 of 20, 13 of 15 (README). It does not change what counts as robust
+        (``LearningResult.experience_to_robust_s``), and has no effect without evaluation
     on_plant_failure : what to do when the FMU fails during a trial: ``"continue"`` (the trial is recorded as
         failed with the message and the data up to the failure, and learning goes on) or ``"stop"`` (the
         same record, then the run ends cleanly with ``LearningResult.stop_reason`` saying why)
@@ -267,6 +274,7 @@ class LearnSettings:
     controller: str = "policy"
     mpc: MPCSettings = field(default_factory=MPCSettings)
     stop_when_solved: bool = False
+    stop_rate: float = ROBUST_RATE
     on_plant_failure: str = "continue"
     client: Any = None
 
@@ -310,6 +318,10 @@ class LearnSettings:
             raise InvalidArgumentError(f"controller: expected one of {CONTROLLERS}, got {self.controller!r}")
         if not isinstance(self.stop_when_solved, (bool, np.bool_)):
             raise InvalidArgumentError(f"stop_when_solved: expected True or False, got {self.stop_when_solved!r}")
+        if not _is_real(self.stop_rate) or not 0 < self.stop_rate <= 1:
+            raise InvalidArgumentError(f"stop_rate: expected a success rate in (0, 1], such as {ROBUST_RATE} (a robust "
+                                       f"policy) or 1.0 (every evaluation rollout solved), got {self.stop_rate!r}")
+        self.stop_rate = float(self.stop_rate)
         if not isinstance(self.on_plant_failure, str) or self.on_plant_failure not in PLANT_FAILURE_MODES:
             raise InvalidArgumentError(
                 f"on_plant_failure: expected one of {PLANT_FAILURE_MODES}, got {self.on_plant_failure!r}")

@@ -1,6 +1,7 @@
 """The robust criterion: every learned trial's policy judged over fresh rollouts, without touching the run's draws."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -104,3 +105,70 @@ def test_the_learn_command_judges_every_policy_over_20_rollouts_unless_told_othe
     for bad, name in ((["--evaluate", "-1"], "evaluation.rollouts"), (["--starts", "0"], "starts.n")):
         with pytest.raises(ValueError, match=name):
             settings(*bad)
+
+
+@pytest.mark.parametrize("stop_rate, rate, stops", [
+    (1.0, 0.95, False),  # 19 of 20 is robust, but not every rollout
+    (1.0, 1.0, True),
+    (0.95, 0.95, True),
+    (0.5, 0.55, True),   # a rate below the robust one stops a run too, at a policy that is not robust
+    (0.5, 0.45, False),
+])
+def test_stop_rate_is_the_success_at_which_stop_when_solved_stops(stop_rate, rate, stops):
+    settings = LearnSettings(stop_when_solved=True, evaluation=EvaluationSettings(rollouts=20), stop_rate=stop_rate)
+    with Learner(SCENARIO, settings, None, log=None) as learner:
+        reason = learner._stop_when_solved(_learned(3, False, rate))
+    assert (reason is not None) is stops
+    if stops:
+        assert f"reached the stop rate {stop_rate:g}: success {rate:.2f} over 20 fresh rollouts" in reason
+
+
+def test_the_stop_rate_decides_where_a_run_stops_and_nothing_before_it(capsys):
+    # pendulum seed 0, 10 rollouts per policy: a robust policy in trial 3 (one BLAS thread: 0.0, 0.0, 0.9, 0.9
+    # over the four learned trials), none that solves all 10
+    scenario = get_scenario("pendulum").replace(centres=10)
+    search = PolicySearchSettings(max_iter=30, max_time_s=1e4)
+
+    def run(stop_rate):
+        return learn(scenario, LearnSettings(seed=0, trials=4, search=search, stop_when_solved=True,
+                                             evaluation=EvaluationSettings(rollouts=10), stop_rate=stop_rate),
+                     None, log=sys.stdout)
+
+    robust, every = run(0.9), run(1.0)
+    rates = [t.success_rate for t in every.trials]
+    first = next(i for i, r in enumerate(rates) if r is not None and r >= 0.9)
+    assert 1.0 not in rates and first < len(rates) - 1  # the premise: the strict run goes on past a robust policy
+    assert len(every.trials) == 5 and every.stop_reason is None
+    assert len(robust.trials) == first + 1 and "is robust" in robust.stop_reason
+    for a, b in zip(robust.trajectories, every.trajectories, strict=False):  # the same run up to its stop
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.actions, b.actions)
+    # what counts as robust does not move with the stop rate
+    assert robust.experience_to_robust_s == every.experience_to_robust_s == every.trials[first].experience_s
+    out = capsys.readouterr().out
+    assert "no policy at the stop rate 1" in out and "at the stop rate 0.9" not in out
+
+
+def test_the_stop_rate_is_a_success_rate_and_old_runs_stop_at_a_robust_policy():
+    for bad in (0, 0.0, -0.1, 1.5, float("nan"), True, "1", None):
+        with pytest.raises(ValueError, match="stop_rate"):
+            LearnSettings(stop_rate=bad)
+    assert LearnSettings().stop_rate == 0.9
+    old = LearnSettings().to_dict()
+    del old["stop_rate"]  # a checkpoint written before the setting existed
+    assert LearnSettings.from_dict(old).stop_rate == 0.9
+    assert LearnSettings.from_dict(LearnSettings(stop_rate=1).to_dict()).stop_rate == 1.0
+
+
+def test_the_learn_command_takes_a_stop_rate_with_stop_when_solved_only():
+    from pilco_casadi.cli import _learn_settings, build_parser
+
+    def settings(*options):
+        return _learn_settings(build_parser().parse_args(["learn", "pendulum", *options]))[1]
+
+    assert settings("--stop-when-solved").stop_rate == 0.9
+    assert settings("--stop-when-solved", "--stop-rate", "1").stop_rate == 1.0
+    with pytest.raises(ValueError, match="--stop-rate 1: .*give --stop-when-solved too"):
+        settings("--stop-rate", "1")
+    with pytest.raises(ValueError, match="--stop-rate 0.0: stop_rate: expected a success rate in"):
+        settings("--stop-when-solved", "--stop-rate", "0")
