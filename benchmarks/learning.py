@@ -23,7 +23,9 @@ run saw (``numpy.random.default_rng(HELD_OUT_SEED_OFFSET + seed)``): a run stopp
 20 successes was selected on those 20, so its rate there is biased upwards; the held-out rate is not. An entry of a
 scenario of the issue's table (:data:`TARGETS`) also says which of its targets the runs meet: robust runs out of
 all, the lowest held-out success of the robust runs' final policies, the median experience to a robust policy and
-the median wall time of a run.
+the median wall time of a run. With ``--set stop_rate=R`` (``LearnSettings.stop_rate``, R other than 0.9) a run goes
+on past its first robust policy to one that solves R of the 20, and the figures judge the policy it ends with: a
+run counts as robust when that one is, after the run's whole experience (:func:`judged_experience`).
 
 Usage::
 
@@ -170,17 +172,20 @@ def _median(values: list) -> float | None:
     return statistics.median(values) if values else None
 
 
-def judged_experience(run: dict, stop_rate: float = ROBUST_RATE) -> float | None:
-    """The experience (s) up to the policy that a run's figures judge, None when the run counts as not robust: the
-    first robust policy, where a run of the learn defaults stops; with a stop rate above :data:`ROBUST_RATE`
-    (``LearnSettings.stop_rate``) the run goes on past it, and its figures judge the policy it ends with (the one
-    whose held-out success is measured): the run's whole experience when that policy is robust."""
-    if stop_rate == ROBUST_RATE:
+def judged_experience(run: dict, stop_rate: float | None = None) -> float | None:
+    """The experience (s) up to the policy that a run's figures judge, None when the run counts as not robust.
+
+    ``stop_rate`` is the entry's ``LearnSettings.stop_rate`` when its runs stop with ``stop_when_solved``, else None.
+    The figures judge the first robust policy (None, :data:`ROBUST_RATE`: where a run of the learn defaults stops,
+    and where the held-out success of a run stopped there is measured); with another stop rate a run stops
+    elsewhere, and they judge the policy it ends with (the one whose held-out success is measured): the run's whole
+    experience when that policy is robust."""
+    if stop_rate is None or stop_rate == ROBUST_RATE:
         return run.get("experience_to_robust_s")
     return run["experience_s"] if run.get("final_robust") else None
 
 
-def targets_of(name: str, runs: list[dict], stop_rate: float = ROBUST_RATE) -> dict | None:
+def targets_of(name: str, runs: list[dict], stop_rate: float | None = None) -> dict | None:
     """The issue's targets of scenario ``name`` against the runs (None for a scenario without targets)."""
     target = TARGETS.get(name)
     if target is None:
@@ -239,7 +244,9 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
             "run_dir": str(spec.out / row["run"]),
         })
     solved = [r for r in runs if r["solved"]]
-    stop_rate = spec.runs[0].settings.stop_rate
+    settings = spec.runs[0].settings
+    stop_rate = settings.stop_rate if settings.stop_when_solved else None  # see judged_experience
+    judged = [judged_experience(r, stop_rate) for r in runs]
     return {
         "defaults": args.defaults, "changes": dict(spec.settings[0].changes), "stop_rate": stop_rate,
         # the scenario's own changes to the learn defaults under them (``Scenario.learn_defaults``), which ``changes``
@@ -252,7 +259,9 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
         "reused_seeds": [r["seed"] for r in runs if r["reused"]],
         "resumed_seeds": [r["seed"] for r in runs if r["resumed"] and not r["reused"]],
         "commit": _commit(), "machine": _machine(), "n_seeds": len(runs), "n_solved": len(solved),
-        "n_robust": sum(r["experience_to_robust_s"] is not None for r in runs),
+        "n_robust": sum(r["experience_to_robust_s"] is not None for r in runs),  # a robust policy at some trial
+        "n_judged_robust": sum(x is not None for x in judged),  # robust at the policy judged (judged_experience)
+        "median_judged_experience_s": _median(judged),
         "median_experience_to_solve_s": (statistics.median([r["experience_to_solve_s"] for r in solved])
                                          if solved else None),
         "median_experience_to_robust_s": _median([r["experience_to_robust_s"] for r in runs]),
@@ -295,9 +304,9 @@ def benchmark(name: str, args: argparse.Namespace) -> None:
     data = json.loads(out_file.read_text()) if out_file.exists() else {}
     data[key] = entry
     atomic_write_text(out_file, json.dumps(data, indent=2))
-    print(f"{key}: {entry['n_solved']}/{entry['n_seeds']} solved, {entry['n_robust']} robust, median experience "
-          f"to robust {entry['median_experience_to_robust_s']} s, median wall {entry['median_wall_s']:.0f} s "
-          f"-> {out_file}")
+    print(f"{key}: {entry['n_solved']}/{entry['n_seeds']} solved, {entry['n_judged_robust']} robust, median "
+          f"experience {entry['median_judged_experience_s']} s (to the policy judged: the first robust one, or with "
+          f"a stop rate the final one), median wall {entry['median_wall_s']:.0f} s -> {out_file}")
     print(table([key], data))
 
 
@@ -316,7 +325,7 @@ def table(keys: list[str], data: dict) -> str:
         if key not in data:
             raise SystemExit(f"--table: no entry {key!r} in learning.json; it has {sorted(data)}")
         e = data[key]
-        runs, stop_rate = e["runs"], e.get("stop_rate", ROBUST_RATE)
+        runs, stop_rate = e["runs"], e.get("stop_rate")
         exp = [x for x in (judged_experience(r, stop_rate) for r in runs) if x is not None]
         robust = [r for r in runs if judged_experience(r, stop_rate) is not None]
         wall = [r["wall_s"] for r in runs if r["wall_s"] is not None]
@@ -345,7 +354,7 @@ def pooled(keys: list[str], data: dict, min_success: float = 0.95) -> str:
         if key not in data:
             raise SystemExit(f"--pool: no entry {key!r} in learning.json; it has {sorted(data)}")
         runs += data[key]["runs"]
-        exp += [judged_experience(r, data[key].get("stop_rate", ROBUST_RATE)) for r in data[key]["runs"]]
+        exp += [judged_experience(r, data[key].get("stop_rate")) for r in data[key]["runs"]]
     if not runs:
         raise SystemExit(f"--pool: the entries {keys} hold no runs")
     robust = [r for r, x in zip(runs, exp, strict=True) if x is not None]

@@ -14,7 +14,8 @@ Subcommands
     Run Algorithm 1 on a built-in scenario (cartpole, cartpole-hardware, cartpole-track, pendubot, double-pendulum,
     pendulum) or a scenario TOML file, printing progress per trial and writing policy, trajectories, summary,
     checkpoints and plots to DIR. Every learned trial's policy is judged over K fresh rollouts (default 20; ``--evaluate
-    0`` for none), and ``--stop-when-solved`` stops at the first robust policy (success >= 0.9). By default the
+    0`` for none), and ``--stop-when-solved`` stops at the first robust policy (success >= 0.9; ``--stop-rate R``
+    for another rate). By default the
     trials hand over to an LQR gain near the goal (``--handover off`` for none) and the policy search restarts
     from a fresh policy, beside the current one, after 3 stuck trials (``--stall-trials 0`` for never):
     :data:`HANDOVER`, :data:`STALL_TRIALS`, :data:`STALL_MODE`.
@@ -217,9 +218,14 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         changes["horizon_start_s"] = None if args.horizon_start == "off" else args.horizon_start
     if changes:
         scenario = scenario.replace(**changes)
-    if args.stop_rate is not None and not args.stop_when_solved:
-        raise InvalidArgumentError(f"--stop-rate {args.stop_rate:g}: the rate at which --stop-when-solved stops; "
-                                   f"give --stop-when-solved too, or drop it")
+    if args.stop_rate is not None:  # the rate of the policies' evaluation at which --stop-when-solved stops
+        without = ("--stop-when-solved" if not args.stop_when_solved else "--evaluate 0" if args.evaluate == 0 else
+                   "--controller mpc" if args.controller == "mpc" else None)
+        if without is not None:
+            raise InvalidArgumentError(
+                f"--stop-rate {args.stop_rate:g}: the share of the --evaluate rollouts at which --stop-when-solved "
+                + ("stops; give --stop-when-solved too, or drop it" if without == "--stop-when-solved" else
+                   f"stops, and {without} evaluates no policy (the run stops at its first solved trial); drop one"))
     # the learn command's defaults with the scenario's own (Scenario.learn_defaults), then the options given
     options = _option_settings(args)
     defaults = learn_defaults(EVALUATE_ROLLOUTS, scenario)  # a bad scenario default is named as the scenario's
@@ -598,8 +604,9 @@ def _add_sweep(subparsers: argparse._SubParsersAction) -> None:
     where.add_argument("--workers", type=int, default=None, metavar="N",
                        help="worker processes of the local cluster (default: one per core)")
     p.add_argument("--stop-when-solved", action="store_true",
-                   help="every run stops at its first robust policy (success >= 0.9 over the --rollouts), as "
-                   "`pilco-casadi learn --stop-when-solved`; with --rollouts 0 after its first solved trial")
+                   help="every run stops at its first robust policy (success >= 0.9 over the --rollouts; --set "
+                   "stop_rate=R for another rate), as `pilco-casadi learn --stop-when-solved`; with --rollouts 0 "
+                   "after its first solved trial")
     p.add_argument("--rollouts", type=int, default=20,
                    help="fresh rollouts judging every learned trial's policy during each run (default 20, as "
                    "`pilco-casadi learn --evaluate`; 0: none)")

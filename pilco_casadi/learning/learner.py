@@ -904,6 +904,9 @@ class Learner:
             "experience_to_robust_s": None if robust is None else robust.experience_s,
             # the rate that made the policy robust, else that of the last policy judged (None: none was)
             "success_rate": (robust or judged[-1]).success_rate if judged else None,
+            # that of the last policy judged: the run's final policy when its last trial was judged (with a stop
+            # rate above the robust one, the rate it stopped at)
+            "final_success_rate": judged[-1].success_rate if judged else None,
             "wall_s": self.wall_s(),
             "stop_reason": self.stop_reason,
             "resumed_from": self.resumed_from,
@@ -948,7 +951,7 @@ class Learner:
                         f"; robust (success >= {ROBUST_RATE:g} over {self.settings.evaluation.rollouts} fresh "
                         f"rollouts) after {robust:.1f} s")
             stop = self.settings.stop_rate
-            if self.settings.stop_when_solved and stop != ROBUST_RATE:
+            if self.settings.stop_when_solved and stop != ROBUST_RATE and self.settings.controller == "policy":
                 at = next((r for r in self.records if r.success_rate is not None and r.success_rate >= stop), None)
                 outcome += (f"; no policy at the stop rate {stop:g}" if at is None else
                             f"; at the stop rate {stop:g} after {at.experience_s:.1f} s")

@@ -159,6 +159,7 @@ _NOT_LEARN_DEFAULTS = {
     "seed": "a run's seed is its own",
     "trials": "the scenario's own trials field says it",
     "stop_when_solved": "the command's --stop-when-solved says it",
+    "stop_rate": "the command's --stop-rate says it, with --stop-when-solved",
     "evaluation": "the robust criterion is the same for every scenario",
     "client": "it says where searches run, not what a run computes",
     "plant": "it says how the plant runs on a machine, not what a run computes",

@@ -37,6 +37,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from pilco_casadi._util.files import atomic_write_text
+from pilco_casadi.errors import PilcoError
 from pilco_casadi.learning import checkpoint as _checkpoint
 from pilco_casadi.learning.evaluation import evaluation_generator, success_rate
 from pilco_casadi.learning.learner import Learner, TrialRecord
@@ -87,6 +88,17 @@ def _identity(job: RunJob) -> dict[str, Any]:
     return {"scenario": job.scenario.to_dict(), "settings": job.settings.to_dict(), "rollouts": job.rollouts}
 
 
+def _with_current_defaults(identity: Any) -> Any:
+    """A recorded identity with its scenario and settings completed by the defaults of fields added since it was
+    written (a field's default keeps the behaviour from before it existed, so the run is the same run); as it
+    is when it cannot be read so."""
+    try:
+        return {**identity, "scenario": Scenario.from_dict(identity["scenario"]).to_dict(),
+                "settings": LearnSettings.from_dict(identity["settings"]).to_dict()}
+    except (PilcoError, KeyError, TypeError, ValueError):
+        return identity
+
+
 def read_result(job: RunJob) -> dict[str, Any] | None:
     """The recorded result row of a finished run, None when the run is not finished (or the file belongs to
     another scenario, other settings or another number of rollouts)."""
@@ -95,7 +107,8 @@ def read_result(job: RunJob) -> dict[str, Any] | None:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(data, dict) or data.get("identity") != json.loads(json.dumps(_identity(job))):
+    if not isinstance(data, dict) or _with_current_defaults(data.get("identity")) != json.loads(json.dumps(
+            _identity(job))):
         return None
     row = data.get("row")
     return row if isinstance(row, dict) else None

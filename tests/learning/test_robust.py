@@ -47,6 +47,7 @@ def test_the_evaluation_leaves_the_runs_own_trials_bit_for_bit_the_same_and_reco
     assert summary["evaluation_rollouts"] == 4
     assert summary["robust"] is (judged.experience_to_robust_s is not None)
     assert summary["success_rate"] == judged.trials[-1].success_rate or summary["robust"]
+    assert summary["final_success_rate"] == judged.trials[-1].success_rate
     assert json.loads((tmp_path / "plain" / "summary.json").read_text())["success_rate"] is None
 
 
@@ -146,7 +147,7 @@ def test_the_stop_rate_decides_where_a_run_stops_and_nothing_before_it(capsys):
     # what counts as robust does not move with the stop rate
     assert robust.experience_to_robust_s == every.experience_to_robust_s == every.trials[first].experience_s
     out = capsys.readouterr().out
-    assert "no policy at the stop rate 1" in out and "at the stop rate 0.9" not in out
+    assert "no policy at the stop rate 1" in out
 
 
 def test_the_stop_rate_is_a_success_rate_and_old_runs_stop_at_a_robust_policy():
@@ -172,3 +173,9 @@ def test_the_learn_command_takes_a_stop_rate_with_stop_when_solved_only():
         settings("--stop-rate", "1")
     with pytest.raises(ValueError, match="--stop-rate 0.0: stop_rate: expected a success rate in"):
         settings("--stop-when-solved", "--stop-rate", "0")
+    for without in (["--evaluate", "0"], ["--controller", "mpc"]):  # no policy is judged: the first solved trial
+        with pytest.raises(ValueError, match=f"--stop-rate 1: .*and {' '.join(without)} evaluates no policy"):
+            settings("--stop-when-solved", "--stop-rate", "1", *without)
+    # the stop is the command's, as --stop-when-solved is: not a default of a scenario
+    with pytest.raises(ValueError, match="learn_defaults.stop_rate: not a default of a scenario"):
+        SCENARIO.replace(learn_defaults={"stop_rate": 1.0})

@@ -142,6 +142,13 @@ def test_a_recorded_result_counts_only_for_the_same_scenario_settings_and_rollou
                   RunJob("r", "default", 0, str(tmp_path), sc, LearnSettings(trials=3), 20),
                   RunJob("r", "default", 0, str(tmp_path), sc, LearnSettings(), 5)):
         assert read_result(other) is None
+    # a result recorded before a setting existed is the same run under the setting's default
+    old = task_module._identity(job)
+    del old["settings"]["stop_rate"], old["settings"]["stall"]["compete_limit"]
+    (tmp_path / task_module.RESULT_FILE).write_text(json.dumps({"identity": old, "row": {"run": "r"}}))
+    assert read_result(job) == {"run": "r"}
+    stricter = RunJob("r", "default", 0, str(tmp_path), sc, LearnSettings(stop_rate=1.0), 20)
+    assert read_result(stricter) is None
     (tmp_path / task_module.RESULT_FILE).write_text("{not json")
     assert read_result(job) is None
 

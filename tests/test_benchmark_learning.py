@@ -1,0 +1,49 @@
+"""What benchmarks/learning.py reports of an entry: the policy its figures judge, with and without a stop rate."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "learning.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("learning_benchmark", _PATH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run(seed, first_robust, experience, final_robust, held_out):
+    return {"seed": seed, "experience_to_robust_s": first_robust, "experience_s": experience,
+            "final_robust": final_robust, "held_out_success_20": held_out, "wall_s": 30.0}
+
+
+# seed 1: robust at 15 s and at the end (35 s); seed 2: robust at 20 s, not at the end (the run went on to its last
+# trial at 45 s without solving every rollout, and its last policy is not robust); seed 3: never robust
+RUNS = [_run(1, 15.0, 35.0, True, 1.0), _run(2, 20.0, 45.0, False, 0.5), _run(3, None, 45.0, False, 0.0)]
+
+
+def test_a_run_of_the_learn_defaults_is_judged_at_its_first_robust_policy(bench):
+    for stop_rate in (None, 0.9):
+        assert [bench.judged_experience(r, stop_rate) for r in RUNS] == [15.0, 20.0, None]
+
+
+def test_a_run_with_a_stop_rate_is_judged_by_the_policy_it_ends_with_after_all_its_experience(bench):
+    for stop_rate in (1.0, 0.5):
+        assert [bench.judged_experience(r, stop_rate) for r in RUNS] == [35.0, None, None]
+
+
+def test_the_table_pool_and_targets_count_the_judged_policies(bench):
+    data = {"plain": {"runs": RUNS}, "strict": {"runs": RUNS, "stop_rate": 1.0}}
+    plain, strict = bench.table(["plain", "strict"], data).splitlines()[2:]
+    assert "| 2/3 (not: 3) | 17.5 s (15-20) |" in plain
+    assert "| 1/3 (not: 2, 3) | 35 s (35-35) |" in strict
+    assert "3 runs (seeds 1-3): 2 robust, 1 of them at least 0.95 held out" in bench.pooled(["plain"], data)
+    assert "1 robust, 1 of them at least 0.95 held out" in bench.pooled(["strict"], data)
+    assert "median experience to robust 35 s" in bench.pooled(["strict"], data)
+    measured = bench.targets_of("cartpole", RUNS, 1.0)["measured"]
+    assert measured["robust"] == "1/3" and measured["median_experience_s"] == 35.0 and measured["min_success"] == 1.0
+    assert bench.targets_of("cartpole", RUNS)["measured"]["min_success"] == 0.5
