@@ -80,7 +80,7 @@ from pilco_casadi.cli import learn_defaults
 from pilco_casadi.learning import ROBUST_RATE, LearnSettings
 from pilco_casadi.learning import checkpoint as ckpt
 from pilco_casadi.learning.evaluation import success_rate
-from pilco_casadi.learning.runs import load_policy
+from pilco_casadi.learning.runs import load_policy, trial_policy
 from pilco_casadi.sweep import RunSpec, Setting, SweepSpec, job_of, parse_settings, run_sweep, run_task
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -167,6 +167,33 @@ def held_out_success(run: RunSpec) -> float | None:
     return success_rate(run.scenario, load_policy(path), rng, ROLLOUTS).rate
 
 
+def held_out_first_robust(run: RunSpec, row: dict, held_out: float | None) -> float | None:
+    """For a run with a stop rate other than the robust one: the held-out success of its first robust policy, the
+    one a run of the learn defaults would have stopped at (the same run up to there), rebuilt from the run folder
+    (:func:`pilco_casadi.learning.trial_policy`); ``held_out`` when that is the final policy; None without one."""
+    rates = {int(k): v for k, v in (row.get("success_rates") or {}).items()}
+    first = next((k for k in sorted(rates) if rates[k] >= ROBUST_RATE), None)
+    if first is None:
+        return None
+    if first == max(rates):
+        return held_out
+    rng = np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed)
+    return success_rate(run.scenario, trial_policy(run.run_dir, first), rng, ROLLOUTS).rate
+
+
+def first_robust_view(data: dict) -> dict:
+    """``learning.json`` data as if each entry's runs had stopped at their first robust policy: an entry with a stop
+    rate other than the robust one is judged there, with its ``held_out_first_robust_20`` (``--at first-robust``)."""
+    out = {}
+    for key, entry in data.items():
+        if entry.get("stop_rate") in (None, ROBUST_RATE):
+            out[key] = entry
+            continue
+        runs = [{**r, "held_out_success_20": r.get("held_out_first_robust_20")} for r in entry["runs"]]
+        out[key] = {**entry, "stop_rate": None, "runs": runs, "targets": None}
+    return out
+
+
 def _median(values: list) -> float | None:
     values = [v for v in values if v is not None]
     return statistics.median(values) if values else None
@@ -224,8 +251,11 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
     """The ``learning.json`` entry of one scenario's rows."""
     run_of = {run.name: run for run in spec.runs}
     runs = []
+    settings = spec.runs[0].settings
+    stop_rate = settings.stop_rate if settings.stop_when_solved else None  # see judged_experience
     for row in rows:
         summary = json.loads((spec.out / row["run"] / "summary.json").read_text())
+        held_out = held_out_success(run_of[row["run"]])
         trials = summary["trials"]
         searches = [t["search_wall_s"] for t in trials if t["kind"] == "learned"]
         runs.append({
@@ -235,7 +265,9 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
             "reused": row["run"] in result.skipped, "resumed": bool(row.get("resumed_from")),
             "median_search_wall_s": statistics.median(searches) if searches else None,
             "success_rate_20": row["success_rate"], "success_rates": row.get("success_rates", {}),
-            "held_out_success_20": held_out_success(run_of[row["run"]]),
+            "held_out_success_20": held_out,
+            **({} if stop_rate in (None, ROBUST_RATE) else
+               {"held_out_first_robust_20": held_out_first_robust(run_of[row["run"]], row, held_out)}),
             "worker": row["worker"], "attempts": row["attempts"],
             "trials": [{**{k: t[k] for k in ("kind", "experience_s", "predicted_cost", "actual_cost",
                                              "predicted_lost_s", "solved", "gp_wall_s", "search_wall_s",
@@ -244,8 +276,6 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
             "run_dir": str(spec.out / row["run"]),
         })
     solved = [r for r in runs if r["solved"]]
-    settings = spec.runs[0].settings
-    stop_rate = settings.stop_rate if settings.stop_when_solved else None  # see judged_experience
     judged = [judged_experience(r, stop_rate) for r in runs]
     return {
         "defaults": args.defaults, "changes": dict(spec.settings[0].changes), "stop_rate": stop_rate,
@@ -453,6 +483,9 @@ def main() -> None:
     report.add_argument("--pool", nargs="+", metavar="KEY", default=None,
                     help="print one line of figures over all runs of these entries of learning.json together (one "
                     "setting measured on several seed ranges) and run nothing")
+    ap.add_argument("--at", choices=["judged", "first-robust"], default="judged",
+                    help="with --table or --pool: judge each run at the policy its entry judges (default), or at its "
+                    "first robust policy, where a run of the learn defaults stops (for entries with a stop rate)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--trials", type=int, default=None, help="learned trials per run (default: the scenario's)")
     ap.add_argument("--centres", type=int, default=None)
@@ -476,6 +509,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.table or args.pool:
         data = json.loads((RESULTS / "learning.json").read_text())
+        if args.at == "first-robust":
+            data = first_robust_view(data)
         print(table(args.table, data) if args.table else pooled(args.pool, data))
         return
     if not args.scenarios:

@@ -47,3 +47,22 @@ def test_the_table_pool_and_targets_count_the_judged_policies(bench):
     measured = bench.targets_of("cartpole", RUNS, 1.0)["measured"]
     assert measured["robust"] == "1/3" and measured["median_experience_s"] == 35.0 and measured["min_success"] == 1.0
     assert bench.targets_of("cartpole", RUNS)["measured"]["min_success"] == 0.5
+
+
+def test_a_stop_rate_entry_seen_at_the_first_robust_policy_is_the_run_that_stopped_there(bench):
+    runs = [{**r, "held_out_first_robust_20": h} for r, h in zip(RUNS, (0.9, 0.85, None), strict=True)]
+    data = {"strict": {"runs": runs, "stop_rate": 1.0}, "plain": {"runs": RUNS}}
+    view = bench.first_robust_view(data)
+    assert view["plain"] is data["plain"]
+    assert [r["held_out_success_20"] for r in view["strict"]["runs"]] == [0.9, 0.85, None]
+    assert "| 2/3 (not: 3) | 17.5 s (15-20) | 0.9, 0.85, - |" in bench.table(["strict"], view)
+    assert data["strict"]["runs"][0]["held_out_success_20"] == 1.0  # the data themselves are left as they are
+
+
+def test_the_first_robust_policy_is_judged_again_only_where_the_run_went_on_past_it(bench):
+    class Run:  # a run whose folder is never read: its first robust policy is its final one, or there is none
+        seed, scenario, run_dir = 1, None, None
+
+    assert bench.held_out_first_robust(Run(), {"success_rates": {"2": 0.5, "3": 0.95}}, 0.8) == 0.8
+    assert bench.held_out_first_robust(Run(), {"success_rates": {"2": 0.5, "3": 0.85}}, 0.8) is None
+    assert bench.held_out_first_robust(Run(), {}, None) is None

@@ -95,6 +95,7 @@ from pilco_casadi.learning.runs import (  # noqa: F401
     load_policy,
     read_run,
     trial_model,
+    trial_policy,
 )
 from pilco_casadi.learning.scenarios import (  # noqa: F401
     MAX_STEPS,
@@ -200,6 +201,7 @@ __all__ = [
     "load_policy",
     "TrialModel",
     "trial_model",
+    "trial_policy",
     "Scenario",
     "SCENARIOS",
     "SOLVED_COST",

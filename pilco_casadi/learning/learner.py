@@ -126,6 +126,9 @@ class TrialRecord:
     existed. ``compete_gap``, for a competing search on a stall that the current policy (or a perturbed copy)
     won, is how far below the best fresh start's objective the winner's ended, as a share of the fresh one's
     (``StallSettings.compete_close``); None otherwise and in records written before it existed.
+    ``search_spread`` is k of the start distribution N(mu0, k S0) that the trial's policy search predicted from
+    (:meth:`~pilco_casadi.learning.scenarios.Scenario.search_spread`); None for random and GP-MPC trials and in
+    records written before it existed (whose searches predicted from the scenario's ``start_spread``).
     """
 
     index: int
@@ -153,6 +156,7 @@ class TrialRecord:
     horizon_steps: int | None = None
     predicted_end_cost: float | None = None
     compete_gap: float | None = None
+    search_spread: float | None = None
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrialRecord:
@@ -502,6 +506,8 @@ class Learner:
                  + (f" ({sc.centres} centres)" if sc.policy == "rbf" else "") + f", seed {self.settings.seed}"
                  + (f"; the policy search predicts from N(mu0, {sc.start_spread:g} S0)" if sc.start_spread != 1.0
                     else "")
+                 + (f"; from N(mu0, {sc.solved_start_spread:g} S0) once a learned trial is solved"
+                    if sc.solved_start_spread is not None and self.settings.controller == "policy" else "")
                  + (f"; the horizon grows from {sc.horizon_start_s:g} s" if sc.horizon_start_s is not None
                     and self.settings.controller == "policy" else ""))
         try:
@@ -546,7 +552,10 @@ class Learner:
         if steps < self.scenario.steps:
             self.say(f"  horizon: {steps} of {self.scenario.steps} steps ({steps * self.scenario.dt:g} s; "
                      f"curriculum)")
-        problem = value_problem(self.scenario, gp, self.settings.compile, steps)
+        spread = self.scenario.search_spread(any(r.solved for r in self.records if r.kind == "learned"))
+        if spread != self.scenario.start_spread:
+            self.say(f"  search start: N(mu0, {spread:g} S0), a learned trial having been solved")
+        problem = value_problem(self.scenario, gp, self.settings.compile, steps, spread)
         search = self._search(problem, b, self._constraint_search(problem))
         self.theta = search.theta
         pred = problem.predict(self.theta)
@@ -571,7 +580,8 @@ class Learner:
                            search_wall_s=search.wall_s, search_iterations=search.iterations,
                            search_message=search.message, search_start=search.start, predicted_outside_p=outside_p,
                            handover=handover_info, horizon_steps=steps,
-                           predicted_end_cost=_finite_or_none(pred["cost_mean"][-1]), compete_gap=search.compete_gap)
+                           predicted_end_cost=_finite_or_none(pred["cost_mean"][-1]), compete_gap=search.compete_gap,
+                           search_spread=spread)
         self._save_learned_files(rec, pred, gp)
         if rec.whole_horizon(self.scenario.steps):  # a shorter trial's policy was searched for its start alone
             self._evaluate(rec)

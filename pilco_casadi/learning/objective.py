@@ -142,7 +142,7 @@ class ValueProblem:
 
 
 def value_problem(scenario: Scenario, gp: Any, compile_settings: CompileSettings | None = None,
-                  steps: int | None = None) -> ValueProblem:
+                  steps: int | None = None, spread: float | None = None) -> ValueProblem:
     """The policy-search objective of the learner for a trained dynamics model.
 
     Parameters
@@ -153,11 +153,14 @@ def value_problem(scenario: Scenario, gp: Any, compile_settings: CompileSettings
         CasADi's virtual machine alone; ``value_function`` chooses the evaluation path (``"compiled"``: the
         native kernels until the value function compiled as a whole is loaded, from the disk cache or built
         in the background; ``"kernels"``: the native kernels throughout; the same numbers either way)
+    steps : the horizon (None: the scenario's)
+    spread : k of the start distribution N(mu0, k S0) (None: the scenario's ``start_spread``; the learner passes
+        :meth:`~pilco_casadi.learning.scenarios.Scenario.search_spread` of the trial)
 
     Returns
     -------
     ValueProblem
-        The prediction starts from N(mu0, k S0), k the scenario's ``start_spread``. The fixed inputs are
+        The prediction starts from N(mu0, k S0), k = ``spread``. The fixed inputs are
         converted to DM once, since converting the n x nE matrices costs more than an
         evaluation at large n.
     """
@@ -165,7 +168,8 @@ def value_problem(scenario: Scenario, gp: Any, compile_settings: CompileSettings
     n_pad = _compiled.padded_size(data["X"].shape[0])
     data = _compiled.pad_gp_data(data, n_pad)
     structure = horizon_structure(scenario, n_pad, steps)
-    inputs = dict(mu0=scenario.mu0, S0=scenario.start_spread * scenario.S0, u_max=scenario.u_max,
+    k = scenario.start_spread if spread is None else float(spread)
+    inputs = dict(mu0=scenario.mu0, S0=k * scenario.S0, u_max=scenario.u_max,
                   target=scenario.cost_target, W=scenario.cost_W, **data)
     fixed = {k: ca.DM(v) for k, v in inputs.items()}
     evaluator = _compiled.background_value_function(structure, compile_settings or CompileSettings())

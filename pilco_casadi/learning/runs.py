@@ -24,6 +24,7 @@ from pilco_casadi._util.files import Manifest, read_verified
 from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.gp import rebuild_dynamics_model
 from pilco_casadi.learning import checkpoint as _checkpoint
+from pilco_casadi.learning import handover as _handover
 from pilco_casadi.learning.objective import ValueProblem, exploration_weight, training_data, value_problem
 from pilco_casadi.learning.runfolder import policy_from_bytes
 from pilco_casadi.learning.scenarios import Scenario
@@ -31,7 +32,7 @@ from pilco_casadi.learning.settings import LearnSettings
 from pilco_casadi.moments import horizon as _horizon
 from pilco_casadi.moments.horizon import controller_dims
 
-__all__ = ["read_run", "load_policy", "TrialModel", "trial_model"]
+__all__ = ["read_run", "load_policy", "TrialModel", "trial_model", "trial_policy"]
 
 
 def load_policy(path: str | Path) -> ca.Function:
@@ -188,7 +189,40 @@ def trial_model(out_dir: str | Path, trial: int, say: Callable[[str], None] = la
             theta_before = np.array(saved["theta"])
     X, Y = training_data(scenario, ck.trajectories[:K])
     gp, exact = rebuild_dynamics_model(X, Y, log_hyp, inducing, settings.model, trial=K, say=say)
-    problem = value_problem(scenario, gp, settings.compile, ck.records[K].get("horizon_steps"))
+    problem = value_problem(scenario, gp, settings.compile, ck.records[K].get("horizon_steps"),
+                            ck.records[K].get("search_spread"))
     b = exploration_weight(K - scenario.random_trials, n_learned, scenario.b0)
     return TrialModel(trial=K, n=int(X.shape[0]), gp=gp, exact=exact, b=b, theta=theta, theta_before=theta_before,
                       problem=problem)
+
+
+def trial_policy(out_dir: str | Path, trial: int) -> ca.Function:
+    """The policy a run executed in its learned trial ``trial``, rebuilt from the run folder.
+
+    The searched policy of ``prediction_KK.npz``, and, when the run handed over to an LQR gain near the goal
+    (``LearnSettings.handover``), the hybrid with the hand-over designed on the trial's model
+    (:func:`trial_model`), as the learner built it; for the run's last learned trial this is its
+    ``policy.casadi``. A policy a run went on past (a run with a stop rate above the robust one, say) can so be
+    judged again, over other rollouts.
+
+    Parameters
+    ----------
+    out_dir : folder of a learning run
+    trial : index K of a learned trial that the run completed
+
+    Returns
+    -------
+    casadi.Function ``x`` (Dx, 1) -> ``u`` (U, 1), the bounded policy
+
+    Raises
+    ------
+    ValueError, IntegrityError
+        As :func:`trial_model`.
+    """
+    _, scenario, settings = read_run(out_dir)
+    model = trial_model(out_dir, trial)
+    policy = _horizon.controller_function(model.problem.structure, model.theta, scenario.u_max)
+    if settings.handover.mode == "off":
+        return policy
+    handover = _handover.lqr_handover(scenario, model.gp, settings.handover)
+    return policy if isinstance(handover, str) else _handover.hybrid_policy(policy, handover, scenario)

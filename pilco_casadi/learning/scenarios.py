@@ -25,9 +25,9 @@ Example TOML file (a pendulum FMU of one's own)::
     # kind = "quadratic"             # c = (xa - target)^T W (xa - target) instead of the saturating cost
 
 Further optional keys: ``policy = "linear"`` (default ``"rbf"``), ``centres``, ``random_trials``, ``trials``,
-``b0``, ``start_spread``, ``horizon_start_s``, ``horizon_step_s``, ``horizon_end_cost``, ``horizon_patience``,
-``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s`` (the fields of
-:class:`Scenario`), and chance constraints on states as ``[[constraints]]``
+``b0``, ``start_spread``, ``solved_start_spread``, ``horizon_start_s``, ``horizon_step_s``, ``horizon_end_cost``,
+``horizon_patience``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s``
+(the fields of :class:`Scenario`), and chance constraints on states as ``[[constraints]]``
 tables (format in :mod:`pilco_casadi.learning.constraints`)::
 
     [[constraints]]
@@ -276,6 +276,12 @@ class Scenario:
         from N(mu0, S0): 1 (the default) is the paper's objective; k > 1 asks the policy to succeed from a wider
         set of start states than it meets, a margin of robustness (the trials' predicted costs are then those of
         the wider start)
+    solved_start_spread : None (the default: ``start_spread`` in every trial), or k' > 0: once a learned trial of
+        the run has been solved, every later policy search predicts from N(mu0, k' S0) instead
+        (:meth:`search_spread`). A wide start from the first trial can keep the search from finding a swing-up
+        at all (``cartpole-hardware`` with k = 2 or 4), while the policies that swing up fail from the start
+        states far out: after a solved trial the search has a swing-up to widen. A run that stops at its first
+        robust policy changes only where that came after a solved trial that was not robust
     horizon_start_s : a horizon curriculum (None, the default, for none: every learned trial predicts and runs
         ``steps``): the first learned trial's policy search predicts ``ceil(horizon_start_s / dt)`` steps (at most
         ``steps``), and the trial runs that many steps on the plant, costing that much experience. After each
@@ -324,6 +330,7 @@ class Scenario:
     centres: int = 50
     b0: float = 0.0
     start_spread: float = 1.0
+    solved_start_spread: float | None = None
     horizon_start_s: float | None = None
     horizon_step_s: float = 0.5
     horizon_end_cost: float = 0.5
@@ -369,6 +376,8 @@ class Scenario:
                 "random_trials: expected at least one trial in all, got random_trials = trials = 0")
         self.b0 = as_finite_float("b0", self.b0)
         self.start_spread = as_positive_float("start_spread", self.start_spread)
+        if self.solved_start_spread is not None:
+            self.solved_start_spread = as_positive_float("solved_start_spread", self.solved_start_spread)
         if self.horizon_start_s is not None:
             self.horizon_start_s = as_positive_float("horizon_start_s", self.horizon_start_s)
         self.horizon_step_s = as_positive_float("horizon_step_s", self.horizon_step_s)
@@ -414,6 +423,14 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps T of a trial and of the prediction horizon."""
         return int(round(self.duration_s / self.dt))
+
+    def search_spread(self, solved_before: bool) -> float:
+        """k, the policy search's start distribution N(mu0, k S0) in a learned trial: ``start_spread``, or
+        ``solved_start_spread`` when it is set and a learned trial before this one was solved (``solved_before``).
+        """
+        if solved_before and self.solved_start_spread is not None:
+            return self.solved_start_spread
+        return self.start_spread
 
     def horizon_steps(self, end_costs: list[float | None]) -> int:
         """The horizon (steps) of the next learned trial under the scenario's horizon curriculum.

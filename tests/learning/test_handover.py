@@ -10,10 +10,12 @@ import pytest
 
 from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.gp import GPModel, SparseGPModel, SparseGPSettings
-from pilco_casadi.learning import LearnSettings, learn, training_data
+from pilco_casadi.learning import LearnSettings, learn, training_data, trial_policy
 from pilco_casadi.learning import handover as ho
+from pilco_casadi.learning.objective import horizon_structure
 from pilco_casadi.learning.scenarios import augment_states, get_scenario, open_plant
 from pilco_casadi.learning.search import PolicySearchSettings
+from pilco_casadi.moments.horizon import controller_function
 
 UPRIGHT = np.array([np.pi, 0.0])
 
@@ -204,6 +206,16 @@ def test_a_run_with_the_hand_over_executes_saves_and_keeps_the_hybrid(tmp_path):
     assert (tmp_path / "policy.casadi").read_bytes() == bytes_before
     x = np.array([3.0, 0.5])
     assert float(again.policy(x)) == float(saved(x))
+    # each trial's executed policy rebuilt from the folder: the last is policy.casadi, an earlier one its own hybrid,
+    # the first (no hand-over) its searched policy alone
+    for state in (x, UPRIGHT + dx, np.array([-1.0, 2.0])):
+        assert float(trial_policy(tmp_path, learned[-1].index)(state)) == float(saved(state))
+    K1 = np.array(learned[1].handover["gain"])
+    np.testing.assert_allclose(np.asarray(trial_policy(tmp_path, learned[1].index)(UPRIGHT + dx)).ravel(), -K1 @ dx,
+                               rtol=1e-10)
+    first = np.load(tmp_path / f"prediction_{learned[0].index:02d}.npz")["theta"]
+    searched = controller_function(horizon_structure(sc, 1), first, sc.u_max)
+    assert float(trial_policy(tmp_path, learned[0].index)(UPRIGHT + dx)) == float(searched(UPRIGHT + dx))
 
 
 def test_the_commands_hand_over_and_restart_a_stuck_search_by_default_except_under_gp_mpc(tmp_path):
