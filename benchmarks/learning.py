@@ -167,30 +167,52 @@ def held_out_success(run: RunSpec) -> float | None:
     return success_rate(run.scenario, load_policy(path), rng, ROLLOUTS).rate
 
 
-def held_out_first_robust(run: RunSpec, row: dict, held_out: float | None) -> float | None:
-    """For a run with a stop rate other than the robust one: the held-out success of its first robust policy, the
-    one a run of the learn defaults would have stopped at (the same run up to there), rebuilt from the run folder
-    (:func:`pilco_casadi.learning.trial_policy`); ``held_out`` when that is the final policy; None without one."""
-    rates = {int(k): v for k, v in (row.get("success_rates") or {}).items()}
-    first = next((k for k in sorted(rates) if rates[k] >= ROBUST_RATE), None)
-    if first is None:
-        return None
-    if first == max(rates):
-        return held_out
-    rng = np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed)
-    return success_rate(run.scenario, trial_policy(run.run_dir, first), rng, ROLLOUTS).rate
+def stopping_points(trials: list[dict]) -> list[int]:
+    """The learned trials at which a run with some stop rate R >= :data:`ROBUST_RATE` would have stopped (the first
+    one whose evaluation reached R): each trial whose success rate is at least the robust one and above every earlier
+    trial's, by index into ``trials``."""
+    points, best = [], -1.0
+    for i, t in enumerate(trials):
+        rate = t.get("success_rate")
+        if t["kind"] == "learned" and rate is not None and rate >= ROBUST_RATE and rate > best:
+            points.append(i)
+            best = rate
+    return points
 
 
-def first_robust_view(data: dict) -> dict:
-    """``learning.json`` data as if each entry's runs had stopped at their first robust policy: an entry with a stop
-    rate other than the robust one is judged there, with its ``held_out_first_robust_20`` (``--at first-robust``)."""
+def held_out_at(run: RunSpec, trials: list[dict], held_out: float | None) -> dict[str, float]:
+    """For a run with a stop rate other than the robust one: the held-out success of the policy of each of its
+    :func:`stopping_points`, by trial index, each rebuilt from the run folder (:func:`pilco_casadi.learning.
+    trial_policy`; ``held_out`` for the run's final policy). A run with a lower stop rate is the same run up to
+    where it stops, so these are its held-out figures too (``--at R``)."""
+    out = {}
+    last = max((i for i, t in enumerate(trials) if t["kind"] == "learned"), default=None)
+    for i in stopping_points(trials):
+        if i == last:
+            out[str(i)] = held_out
+        else:
+            rng = np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed)
+            out[str(i)] = success_rate(run.scenario, trial_policy(run.run_dir, i), rng, ROLLOUTS).rate
+    return out
+
+
+def stop_view(data: dict, rate: float) -> dict:
+    """``learning.json`` data as if the runs of each entry with a stop rate at least ``rate`` had stopped at their
+    first policy that reached ``rate`` (``--at R``; R = 0.9: the learn defaults, the same runs up to there). Such a
+    run counts as robust when it reached ``rate``, after the experience up to there, with the held-out success of
+    that policy (``held_out_at``); the other entries are left as they are."""
     out = {}
     for key, entry in data.items():
-        if entry.get("stop_rate") in (None, ROBUST_RATE):
+        stop = entry.get("stop_rate")
+        if stop in (None, ROBUST_RATE) or stop < rate or any("held_out_at" not in r for r in entry["runs"]):
             out[key] = entry
             continue
-        runs = [{**r, "held_out_success_20": r.get("held_out_first_robust_20")} for r in entry["runs"]]
-        out[key] = {**entry, "stop_rate": None, "runs": runs, "targets": None}
+        runs = []
+        for r in entry["runs"]:
+            at = next((i for i in stopping_points(r["trials"]) if r["trials"][i]["success_rate"] >= rate), None)
+            runs.append({**r, "experience_to_robust_s": None if at is None else r["trials"][at]["experience_s"],
+                         "held_out_success_20": None if at is None else r["held_out_at"][str(at)]})
+        out[key] = {**entry, "stop_rate": None, "runs": runs, "targets": None, "viewed_at": rate}
     return out
 
 
@@ -267,11 +289,12 @@ def entry_of(rows: list[dict], result, args: argparse.Namespace, spec: SweepSpec
             "success_rate_20": row["success_rate"], "success_rates": row.get("success_rates", {}),
             "held_out_success_20": held_out,
             **({} if stop_rate in (None, ROBUST_RATE) else
-               {"held_out_first_robust_20": held_out_first_robust(run_of[row["run"]], row, held_out)}),
+               {"held_out_at": held_out_at(run_of[row["run"]], summary["trials"], held_out)}),
             "worker": row["worker"], "attempts": row["attempts"],
             "trials": [{**{k: t[k] for k in ("kind", "experience_s", "predicted_cost", "actual_cost",
                                              "predicted_lost_s", "solved", "gp_wall_s", "search_wall_s",
-                                             "search_iterations")}, "horizon_steps": t.get("horizon_steps")}
+                                             "search_iterations")}, "horizon_steps": t.get("horizon_steps"),
+                        "success_rate": t.get("success_rate")}
                        for t in trials],
             "run_dir": str(spec.out / row["run"]),
         })
@@ -483,9 +506,9 @@ def main() -> None:
     report.add_argument("--pool", nargs="+", metavar="KEY", default=None,
                     help="print one line of figures over all runs of these entries of learning.json together (one "
                     "setting measured on several seed ranges) and run nothing")
-    ap.add_argument("--at", choices=["judged", "first-robust"], default="judged",
-                    help="with --table or --pool: judge each run at the policy its entry judges (default), or at its "
-                    "first robust policy, where a run of the learn defaults stops (for entries with a stop rate)")
+    ap.add_argument("--at", type=float, default=None, metavar="R",
+                    help="with --table or --pool: judge the runs of entries with a stop rate of at least R as if they "
+                    "had stopped at their first policy that reached R (0.9: where the learn defaults stop)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--trials", type=int, default=None, help="learned trials per run (default: the scenario's)")
     ap.add_argument("--centres", type=int, default=None)
@@ -509,8 +532,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.table or args.pool:
         data = json.loads((RESULTS / "learning.json").read_text())
-        if args.at == "first-robust":
-            data = first_robust_view(data)
+        if args.at is not None:
+            data = stop_view(data, args.at)
         print(table(args.table, data) if args.table else pooled(args.pool, data))
         return
     if not args.scenarios:

@@ -49,20 +49,39 @@ def test_the_table_pool_and_targets_count_the_judged_policies(bench):
     assert bench.targets_of("cartpole", RUNS)["measured"]["min_success"] == 0.5
 
 
-def test_a_stop_rate_entry_seen_at_the_first_robust_policy_is_the_run_that_stopped_there(bench):
-    runs = [{**r, "held_out_first_robust_20": h} for r, h in zip(RUNS, (0.9, 0.85, None), strict=True)]
-    data = {"strict": {"runs": runs, "stop_rate": 1.0}, "plain": {"runs": RUNS}}
-    view = bench.first_robust_view(data)
-    assert view["plain"] is data["plain"]
-    assert [r["held_out_success_20"] for r in view["strict"]["runs"]] == [0.9, 0.85, None]
-    assert "| 2/3 (not: 3) | 17.5 s (15-20) | 0.9, 0.85, - |" in bench.table(["strict"], view)
+def _trials(*rates):
+    """A random trial, then learned trials of 2.5 s with these success rates."""
+    return [{"kind": "random", "experience_s": 2.5, "success_rate": None}] + [
+        {"kind": "learned", "experience_s": 2.5 * (k + 2), "success_rate": r} for k, r in enumerate(rates)]
+
+
+def test_the_stopping_points_are_the_trials_that_a_run_with_some_stop_rate_would_stop_at(bench):
+    assert bench.stopping_points(_trials(0.0, 0.9, 0.85, 0.9, 0.95, 0.95, 1.0)) == [2, 5, 7]
+    assert bench.stopping_points(_trials(0.5, 0.85)) == []
+
+
+def test_a_stop_rate_entry_seen_at_a_lower_rate_is_the_run_that_stopped_there(bench):
+    strict = [
+        {**_run(1, 5.0, 17.5, True, 1.0), "trials": _trials(0.9, 0.95, 1.0), "held_out_at": {"1": 0.8, "2": 0.9,
+                                                                                               "3": 1.0}},
+        {**_run(2, None, 10.0, False, 0.5), "trials": _trials(0.5, 0.85, 0.3), "held_out_at": {}},
+    ]
+    data = {"strict": {"runs": strict, "stop_rate": 1.0}, "plain": {"runs": RUNS}}
+    at_robust, at_95 = bench.stop_view(data, 0.9), bench.stop_view(data, 0.95)
+    assert at_robust["plain"] is data["plain"]
+    assert [(r["experience_to_robust_s"], r["held_out_success_20"]) for r in at_robust["strict"]["runs"]] == [
+        (5.0, 0.8), (None, None)]
+    assert [(r["experience_to_robust_s"], r["held_out_success_20"]) for r in at_95["strict"]["runs"]] == [
+        (7.5, 0.9), (None, None)]
+    assert "| 1/2 (not: 2) | 7.5 s (7.5-7.5) | 0.9, - |" in bench.table(["strict"], at_95)
+    assert bench.stop_view(data, 1.0)["strict"]["runs"][0]["held_out_success_20"] == 1.0
     assert data["strict"]["runs"][0]["held_out_success_20"] == 1.0  # the data themselves are left as they are
+    assert bench.stop_view({"e": {"runs": strict, "stop_rate": 0.95}}, 1.0)["e"]["stop_rate"] == 0.95  # not higher
 
 
-def test_the_first_robust_policy_is_judged_again_only_where_the_run_went_on_past_it(bench):
-    class Run:  # a run whose folder is never read: its first robust policy is its final one, or there is none
+def test_the_held_out_policies_are_rebuilt_only_where_the_run_went_on_past_them(bench):
+    class Run:  # a run whose folder is never read: its only stopping point is its final policy, or it has none
         seed, scenario, run_dir = 1, None, None
 
-    assert bench.held_out_first_robust(Run(), {"success_rates": {"2": 0.5, "3": 0.95}}, 0.8) == 0.8
-    assert bench.held_out_first_robust(Run(), {"success_rates": {"2": 0.5, "3": 0.85}}, 0.8) is None
-    assert bench.held_out_first_robust(Run(), {}, None) is None
+    assert bench.held_out_at(Run(), _trials(0.5, 0.95), 0.8) == {"2": 0.8}
+    assert bench.held_out_at(Run(), _trials(0.5, 0.85), 0.8) == {}
