@@ -198,9 +198,10 @@ def held_out_at(run: RunSpec, trials: list[dict], held_out: float | None) -> dic
 
 def stop_view(data: dict, rate: float) -> dict:
     """``learning.json`` data as if the runs of each entry with a stop rate at least ``rate`` had stopped at their
-    first policy that reached ``rate`` (``--at R``; R = 0.9: the learn defaults, the same runs up to there). Such a
-    run counts as robust when it reached ``rate``, after the experience up to there, with the held-out success of
-    that policy (``held_out_at``); the other entries are left as they are."""
+    first policy that reached ``rate`` (``--at R``; R = 0.9: the learn defaults, the same runs up to there): such a
+    run counts as robust after the experience up to there, with the held-out success of that policy
+    (``held_out_at``). A run that never reached ``rate`` would have run to its end, as it did, and is judged as its
+    entry judges it (by its final policy). The other entries are left as they are."""
     out = {}
     for key, entry in data.items():
         stop = entry.get("stop_rate")
@@ -210,8 +211,11 @@ def stop_view(data: dict, rate: float) -> dict:
         runs = []
         for r in entry["runs"]:
             at = next((i for i in stopping_points(r["trials"]) if r["trials"][i]["success_rate"] >= rate), None)
-            runs.append({**r, "experience_to_robust_s": None if at is None else r["trials"][at]["experience_s"],
-                         "held_out_success_20": None if at is None else r["held_out_at"][str(at)]})
+            if at is None:  # it never stopped: it ran to its end, as the run did, and is judged by its final policy
+                runs.append({**r, "experience_to_robust_s": r["experience_s"] if r.get("final_robust") else None})
+            else:
+                runs.append({**r, "experience_to_robust_s": r["trials"][at]["experience_s"],
+                             "held_out_success_20": r["held_out_at"][str(at)]})
         out[key] = {**entry, "stop_rate": None, "runs": runs, "targets": None, "viewed_at": rate}
     return out
 

@@ -69,11 +69,15 @@ def test_a_stop_rate_entry_seen_at_a_lower_rate_is_the_run_that_stopped_there(be
     data = {"strict": {"runs": strict, "stop_rate": 1.0}, "plain": {"runs": RUNS}}
     at_robust, at_95 = bench.stop_view(data, 0.9), bench.stop_view(data, 0.95)
     assert at_robust["plain"] is data["plain"]
+    # seed 2 never reached 0.9: it ran to its end either way, judged by its final policy (not robust, 0.5 held out)
     assert [(r["experience_to_robust_s"], r["held_out_success_20"]) for r in at_robust["strict"]["runs"]] == [
-        (5.0, 0.8), (None, None)]
+        (5.0, 0.8), (None, 0.5)]
     assert [(r["experience_to_robust_s"], r["held_out_success_20"]) for r in at_95["strict"]["runs"]] == [
-        (7.5, 0.9), (None, None)]
-    assert "| 1/2 (not: 2) | 7.5 s (7.5-7.5) | 0.9, - |" in bench.table(["strict"], at_95)
+        (7.5, 0.9), (None, 0.5)]
+    ended_robust = {**strict[0], "trials": _trials(0.9, 0.95, 0.9), "held_out_at": {"1": 0.8, "2": 0.9}}
+    assert bench.stop_view({"e": {"runs": [ended_robust], "stop_rate": 1.0}}, 1.0)["e"]["runs"][0][
+        "experience_to_robust_s"] == 17.5  # never at 1.0, but its final policy is robust: after all of the run
+    assert "| 1/2 (not: 2) | 7.5 s (7.5-7.5) | 0.9, 0.5 |" in bench.table(["strict"], at_95)
     assert bench.stop_view(data, 1.0)["strict"]["runs"][0]["held_out_success_20"] == 1.0
     assert data["strict"]["runs"][0]["held_out_success_20"] == 1.0  # the data themselves are left as they are
     assert bench.stop_view({"e": {"runs": strict, "stop_rate": 0.95}}, 1.0)["e"]["stop_rate"] == 0.95  # not higher

@@ -254,8 +254,9 @@ class LearnSettings:
         for a policy that is more likely robust on start states it has not met. The rate that stopped a run
         was selected on those rollouts, so it is biased upwards: of the robust final policies of
         ``cartpole-hardware`` (seeds 20-79) stopped at 18 or 19 of 20, 19 of 40 solve at least 19 of 20 held-out
-        rollouts, and of those stopped at 20 of 20, 13 of 15 (README). It does not change what counts as robust
-        (``LearningResult.experience_to_robust_s``), and has no effect without evaluation
+        rollouts, and of those stopped at 20 of 20, 13 of 15 (README; ``benchmarks/held_out_failures.py``). It
+        does not change what counts as robust (``LearningResult.experience_to_robust_s``), and has no effect
+        without evaluation
     on_plant_failure : what to do when the FMU fails during a trial: ``"continue"`` (the trial is recorded as
         failed with the message and the data up to the failure, and learning goes on) or ``"stop"`` (the
         same record, then the run ends cleanly with ``LearningResult.stop_reason`` saying why)
