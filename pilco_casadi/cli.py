@@ -273,12 +273,18 @@ def _scenario_defaults_line(args: argparse.Namespace, scenario: Scenario) -> str
 
 
 def _resume_hint(args: argparse.Namespace, scenario: Scenario, message: str) -> str | None:
-    """For a refused resume whose differences include a learn default of the scenario that no option replaced:
-    how to continue a run made before that default (None otherwise)."""
+    """For a refused resume whose differences include a learn default of the scenario that no option replaced, or
+    are all in the fields of a built-in scenario: how to continue a run made before that default or that change
+    (None otherwise)."""
+    from pilco_casadi.learning.scenarios import SCENARIOS
+
     if not message.startswith("resume: "):
         return None
     differ = [k for k in _defaults_in_force(args, scenario) if f"settings.{k}:" in message]
     if not differ:
+        if args.scenario in SCENARIOS and "Differences: scenario." in message and "; settings." not in message:
+            return (f"The built-in {scenario.name} differs from the run's scenario, made before it changed: "
+                    f"--resume {args.resume} alone continues the run with its own scenario and settings")
         return None
     how = ", ".join(_FLAG_OF_SETTING.get(k, k) for k in differ)
     values = ", ".join(f"{k}={json.dumps(scenario.learn_defaults[k])}" for k in differ)

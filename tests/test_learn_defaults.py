@@ -179,3 +179,22 @@ def test_a_run_made_before_the_defaults_is_resumed_with_its_own_options_and_the_
     assert "learn defaults" not in capsys.readouterr().err
     assert main(["learn", "cartpole-hardware", "--starts", "1", "--trials", "0", "--resume", out]) == 0
     assert main(["learn", "--resume", out]) == 0
+
+
+def test_a_run_of_a_built_in_scenario_made_before_it_changed_is_resumed_alone_and_the_refusal_says_so(tmp_path,
+                                                                                                     capsys):
+    import json
+
+    from pilco_casadi.cli import main
+
+    out = tmp_path / "old"
+    assert main(["learn", "cartpole-hardware", "--trials", "0", "--out", str(out)]) == 0
+    ck = json.loads((out / "checkpoint.json").read_text())
+    del ck["scenario"]["solved_start_spread"]  # as a run made before the scenario searched wider once solved
+    (out / "checkpoint.json").write_text(json.dumps(ck))
+    (out / "manifest.json").unlink()  # a folder of hand-edited files is read unverified
+    assert main(["learn", "cartpole-hardware", "--trials", "0", "--resume", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "scenario.solved_start_spread: saved None, now 2.0. The built-in cartpole-hardware differs from the run's " \
+           f"scenario, made before it changed: --resume {out} alone continues the run" in err
+    assert main(["learn", "--resume", str(out)]) == 0

@@ -610,15 +610,22 @@ def _cartpole_hardware() -> Scenario:
       model's uniform rod.
 
     The start distribution and the RBF policy are those of the simulated cart-pole (S0 = 0.1^2 I, 50 centres);
-    N = 15 learned trials, as there. Unlike there, the policy search predicts from S0 itself: with this cost
-    width, no measured seed was solved from a wider start (seeds 20-22 from 4 S0 in their 15 learned trials, seed
-    20 from 2 S0 in the 14 it ran before it was stopped; the README's figures).
+    N = 15 learned trials, as there. Unlike there, the policy search predicts from S0 itself until a trial is
+    solved: with this cost width, no measured seed was solved from a wider start (seeds 20-22 from 4 S0 in their
+    15 learned trials, seed 20 from 2 S0 in the 14 it ran before it was stopped; the README's figures).
 
     The learn command makes two policy searches per learned trial here (``learn_defaults``, ``starts.n = 2``):
     over seeds 20-59, 37 of 40 runs ended robust with two against 33 of 40 with one (on the tuning seeds 20-29,
     10 of 10 against 9 of 10), after a median of 15-17.5 s of experience against 16.25-22.5 s; on the seeds 60-79,
     measured after the change, 18 of 20 (the README's figures). Its second search doubles the processor time of a
     trial, which this small task affords.
+
+    Once a learned trial is solved, the search predicts from 2 S0 (``solved_start_spread``): the robust policies'
+    held-out failures were mostly swing-ups lost from start states far out (61 of 88 failed rollouts, from a
+    median of 2.75 standard deviations out), which a search from S0 alone does not ask the policy to handle, and
+    a search from 2 S0 from the first trial on found no swing-up. On the seeds 90-99, measured after the choice
+    (made on 80-89), 7 of 10 final policies reach 0.95 held out against 5 of 10, after a median of 20 s of
+    experience against 17.5 s (the README's figures).
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
@@ -627,7 +634,7 @@ def _cartpole_hardware() -> Scenario:
         dt=0.1, duration_s=2.5, mu0=np.zeros(4), S0=np.full(4, 0.1**2), u_max=np.array([10.0]),
         cost_target=target, cost_W=W, parameters=dict(HARDWARE_CARTPOLE),
         gp_inputs=[0, 1, 3, 4, 5], policy_inputs=[0, 1, 3, 4, 5], random_trials=2, trials=15, centres=50,
-        learn_defaults={"starts.n": 2},
+        solved_start_spread=2.0, learn_defaults={"starts.n": 2},
     )
 
 

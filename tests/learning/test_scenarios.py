@@ -34,6 +34,8 @@ def test_the_hardware_cartpole_carries_the_papers_hardware_settings():
     hw = get_scenario("cartpole-hardware")
     assert (hw.dt, hw.duration_s, hw.steps, hw.u_max.tolist(), hw.random_trials) == (0.1, 2.5, 25, [10.0], 2)
     assert hw.parameters == {"m_cart": 0.57, "m_pole": 0.0472, "l": 0.125, "b": 4.3}
+    # the search predicts from S0 until a trial is solved, then from 2 S0 (measured: the README)
+    assert (hw.start_spread, hw.solved_start_spread) == (1.0, 2.0)
     x, theta = 0.05, 2.8
     tip = np.array([x + 0.125 * math.sin(theta), -0.125 * math.cos(theta)])
     d2 = np.sum((tip - np.array([0.0, 0.125])) ** 2)
