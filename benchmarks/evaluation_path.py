@@ -69,8 +69,8 @@ def measure(seed: int) -> dict:
     structures: dict = {}
     searches: list[dict] = []
 
-    def value_problem(scenario, gp, compile_settings=None):
-        problem = real_problem(scenario, gp, compile_settings)
+    def value_problem(scenario, gp, compile_settings=None, *args, **kw):  # the learner's (steps, spread) pass through
+        problem = real_problem(scenario, gp, compile_settings, *args, **kw)
         st = problem.structure
         entry = {"n_data": int(gp.moment_inputs()["X"].shape[0]), "bucket": st.n, "evaluations": 0}
         if st not in structures:

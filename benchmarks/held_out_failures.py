@@ -34,8 +34,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 import numpy as np
 from _results import merge_entry  # benchmarks/_results.py, beside this script
 
+from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.learning.evaluation import success_rate
-from pilco_casadi.learning.runs import load_policy
+from pilco_casadi.learning.runs import load_policy, read_run
 from pilco_casadi.learning.scenarios import get_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -55,11 +56,7 @@ def main() -> None:
     ap.add_argument("--key", required=True, help="the key of this report in results/held_out_failures.json")
     args = ap.parse_args()
     data = json.loads((RESULTS / "learning.json").read_text())
-    names = {data[k]["runs"][0]["run_dir"].rsplit("/", 1)[-1].split("-learn")[0] for k in args.entries}
-    if len(names) != 1:
-        raise SystemExit(f"the entries are of several scenarios: {sorted(names)}")
-    scenario = get_scenario(names.pop())
-    S0_inv = np.linalg.inv(scenario.S0)
+    names = set()
     kinds: dict[str, list[float]] = {"solved": [], "near_miss": [], "lost": []}
     near_peaks: list[float] = []
     by_stop: dict[str, list[float]] = {}
@@ -67,6 +64,14 @@ def main() -> None:
         for run in data[key]["runs"]:
             if not run.get("final_robust", run.get("experience_to_robust_s") is not None):
                 continue
+            try:
+                _, scenario, _ = read_run(run["run_dir"])  # the scenario the run learned, as it saved it
+            except InvalidArgumentError as exc:  # a checkpoint of code that never landed: the built-in of its name
+                name = Path(run["run_dir"]).name.split("-learn")[0]
+                print(f"{run['run_dir']}: {exc}; judged with the built-in {name} (the held-out check guards it)")
+                scenario = get_scenario(name)
+            names.add(scenario.name)
+            S0_inv = np.linalg.inv(scenario.S0)
             policy = load_policy(Path(run["run_dir"]) / "policy.casadi")
             ev = success_rate(scenario, policy, np.random.default_rng(HELD_OUT_SEED_OFFSET + run["seed"]), ROLLOUTS)
             if ev.rate != run["held_out_success_20"]:
@@ -82,10 +87,12 @@ def main() -> None:
                 kinds[kind].append(distance)
                 if kind == "near_miss":
                     near_peaks.append(peak)
+    if len(names) != 1:
+        raise SystemExit(f"the entries are of several scenarios: {sorted(names)}")
     everything = [d for v in kinds.values() for d in v]
     lost = np.array(kinds["lost"])
     report = {
-        "entries": args.entries, "scenario": scenario.name, "robust_runs": sum(len(v) for v in by_stop.values()),
+        "entries": args.entries, "scenario": names.pop(), "robust_runs": sum(len(v) for v in by_stop.values()),
         "rollouts": {k: len(v) for k, v in kinds.items()},
         "start_distance_quartiles": {k: _quartiles(v) for k, v in kinds.items()},
         "near_miss_peak_cost_quartiles": _quartiles(near_peaks),

@@ -534,6 +534,11 @@ def main() -> None:
                     "sweep on --workers workers (-> results/sweep_<scenario>.json)")
     ap.add_argument("--tag", default="", help="suffix of the result key and the run folders, e.g. '-ipopt'")
     args = ap.parse_args()
+    if args.at is not None and not (args.table or args.pool):
+        ap.error("--at R: with --table or --pool only")
+    if args.at is not None and not ROBUST_RATE <= args.at <= 1:
+        ap.error(f"--at {args.at:g}: expected a stop rate in [{ROBUST_RATE}, 1] (a run judges a policy robust "
+                 f"from {ROBUST_RATE} on, and its entry holds the held-out success of the policies from there)")
     if args.table or args.pool:
         data = json.loads((RESULTS / "learning.json").read_text())
         if args.at is not None:

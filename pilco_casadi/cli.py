@@ -282,7 +282,10 @@ def _resume_hint(args: argparse.Namespace, scenario: Scenario, message: str) -> 
         return None
     differ = [k for k in _defaults_in_force(args, scenario) if f"settings.{k}:" in message]
     if not differ:
-        if args.scenario in SCENARIOS and "Differences: scenario." in message and "; settings." not in message:
+        options = [o for o in ("random_trials", "centres", "start_spread", "horizon_start")
+                   if getattr(args, o) is not None]  # options that change the scenario's fields
+        if (args.scenario in SCENARIOS and "Differences: scenario." in message and "; settings." not in message
+                and "scenario.name:" not in message and not options):  # the same built-in, changed since
             return (f"The built-in {scenario.name} differs from the run's scenario, made before it changed: "
                     f"--resume {args.resume} alone continues the run with its own scenario and settings")
         return None

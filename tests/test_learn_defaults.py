@@ -197,4 +197,8 @@ def test_a_run_of_a_built_in_scenario_made_before_it_changed_is_resumed_alone_an
     err = capsys.readouterr().err
     assert "scenario.solved_start_spread: saved None, now 2.0. The built-in cartpole-hardware differs from the run's " \
            f"scenario, made before it changed: --resume {out} alone continues the run" in err
+    # another scenario, or an option that changes the scenario, is the user's difference: no such hint
+    assert main(["learn", "cartpole-hardware", "--trials", "0", "--centres", "30", "--resume", str(out)]) == 2
+    assert main(["learn", "cartpole", "--trials", "0", "--resume", str(out)]) == 2
+    assert "The built-in" not in capsys.readouterr().err
     assert main(["learn", "--resume", str(out)]) == 0

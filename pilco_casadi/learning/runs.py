@@ -203,7 +203,9 @@ def trial_policy(out_dir: str | Path, trial: int) -> ca.Function:
     (``LearnSettings.handover``), the hybrid with the hand-over designed on the trial's model
     (:func:`trial_model`), as the learner built it; for the run's last learned trial this is its
     ``policy.casadi``. A policy a run went on past (a run with a stop rate above the robust one, say) can so be
-    judged again, over other rollouts.
+    judged again, over other rollouts. Where the trial's model cannot be rebuilt exactly (``TrialModel.exact``
+    False: a sparse model of a run written before its inducing inputs were saved), the hand-over is designed on
+    the model trained again, so its gain may differ a little from the one the run executed.
 
     Parameters
     ----------

@@ -624,8 +624,9 @@ def _cartpole_hardware() -> Scenario:
     held-out failures were mostly swing-ups lost from start states far out (61 of 88 failed rollouts, from a
     median of 2.75 standard deviations out), which a search from S0 alone does not ask the policy to handle, and
     a search from 2 S0 from the first trial on found no swing-up. On the seeds 90-99, measured after the choice
-    (made on 80-89), 7 of 10 final policies reach 0.95 held out against 5 of 10, after a median of 20 s of
-    experience against 17.5 s (the README's figures).
+    (made on 80-89), the policies at which the learn command stops (the first robust ones) reach 0.95 held out in
+    7 of 10 runs against 5 of 10 before, after a median of 20 s of experience against 17.5 s (the README's
+    figures). Any solved trial starts the wider search, a lucky one too, which made some runs robust later.
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
