@@ -375,8 +375,10 @@ def table(keys: list[str], data: dict) -> str:
     """The Markdown table of the entries ``keys`` of ``learning.json`` ``data``: per entry its robust runs,
     median experience to a robust policy, held-out success of the final policies, median wall time, and the
     seeds that were not robust; targets met or missed for a scenario of :data:`TARGETS`."""
-    lines = ["| entry | seeds | robust | median experience to robust (range) | held-out success of the final "
-             "policies | median wall time of a run (range) | targets missed |",
+    viewed = any(data.get(key, {}).get("viewed_at") is not None for key in keys)  # a --at view: not all final
+    policies = "policies judged (at the stop viewed)" if viewed else "final policies"
+    lines = [f"| entry | seeds | robust | median experience to robust (range) | held-out success of the {policies} "
+             "| median wall time of a run (range) | targets missed |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for key in keys:
         if key not in data:

@@ -78,6 +78,8 @@ def test_a_stop_rate_entry_seen_at_a_lower_rate_is_the_run_that_stopped_there(be
     assert bench.stop_view({"e": {"runs": [ended_robust], "stop_rate": 1.0}}, 1.0)["e"]["runs"][0][
         "experience_to_robust_s"] == 17.5  # never at 1.0, but its final policy is robust: after all of the run
     assert "| 1/2 (not: 2) | 7.5 s (7.5-7.5) | 0.9, 0.5 |" in bench.table(["strict"], at_95)
+    assert "held-out success of the policies judged (at the stop viewed)" in bench.table(["strict"], at_95)
+    assert "held-out success of the final policies |" in bench.table(["strict"], data)
     assert bench.stop_view(data, 1.0)["strict"]["runs"][0]["held_out_success_20"] == 1.0
     assert data["strict"]["runs"][0]["held_out_success_20"] == 1.0  # the data themselves are left as they are
     assert bench.stop_view({"e": {"runs": strict, "stop_rate": 0.95}}, 1.0)["e"]["stop_rate"] == 0.95  # not higher
