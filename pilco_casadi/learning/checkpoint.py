@@ -77,6 +77,7 @@ __all__ = [
     "differences",
     "check_compatible",
     "with_current_defaults",
+    "current_layout",
     "wall_before",
     "trajectory_file_check",
 ]
@@ -556,11 +557,17 @@ def _learned_trials_in_settings(scenario: dict[str, Any], settings: dict[str, An
 def with_current_defaults(ck: Checkpoint) -> Checkpoint:
     """The checkpoint with its scenario and settings completed by the defaults of fields added since it was
     written (a field's default keeps the behaviour from before it existed, so the run is the same run)."""
+    scenario, settings = current_layout(ck.scenario, ck.settings)
+    return dataclasses.replace(ck, scenario=scenario, settings=settings)
+
+
+def current_layout(scenario: dict[str, Any], settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A stored scenario and settings (``Scenario.to_dict`` and ``LearnSettings.to_dict`` of any version) in
+    today's layout, completed by the defaults of fields added since (validated: raises as ``from_dict`` does)."""
     from pilco_casadi.learning.scenarios import Scenario
     from pilco_casadi.learning.settings import LearnSettings
 
-    return dataclasses.replace(ck, scenario=Scenario.from_dict(ck.scenario).to_dict(),
-                               settings=LearnSettings.from_dict(ck.settings).to_dict())
+    return Scenario.from_dict(scenario).to_dict(), LearnSettings.from_dict(settings).to_dict()
 
 
 def wall_before(ck: Checkpoint, out: Path) -> float:

@@ -93,8 +93,8 @@ def _with_current_defaults(identity: Any) -> Any:
     written (a field's default keeps the behaviour from before it existed, so the run is the same run); as it
     is when it cannot be read so."""
     try:
-        return {**identity, "scenario": Scenario.from_dict(identity["scenario"]).to_dict(),
-                "settings": LearnSettings.from_dict(identity["settings"]).to_dict()}
+        scenario, settings = _checkpoint.current_layout(identity["scenario"], identity["settings"])
+        return {**identity, "scenario": scenario, "settings": settings}
     except (PilcoError, KeyError, TypeError, ValueError):
         return identity
 
