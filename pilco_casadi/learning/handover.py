@@ -37,7 +37,7 @@ from pilco_casadi.gp.kernels import se_kernel_column
 from pilco_casadi.learning.scenarios import Scenario, augment_states
 
 __all__ = ["HANDOVER_MODES", "HandoverSettings", "Handover", "quadratic_cost_weights", "gp_linearisation",
-           "lqr_handover", "design_handover", "hybrid_policy", "handover_steps"]
+           "lqr_handover", "design_handover", "hybrid_policy", "executed_policy", "handover_steps"]
 
 HANDOVER_MODES = ("off", "lqr")
 """``"off"``: the searched policy alone (the paper's Algorithm 1); ``"lqr"``: the hybrid policy of this module."""
@@ -293,6 +293,32 @@ def hybrid_policy(policy_fn: ca.Function, handover: Handover, scenario: Scenario
     inside = ca.bilin(ca.DM(handover.P), d, d) <= handover.level
     u = ca.if_else(inside, u_lqr, policy_fn(x))
     return ca.Function(name, [x], [u], ["x"], ["u"])
+
+
+def executed_policy(policy_fn: ca.Function, scenario: Scenario, gp: Any,
+                    settings: HandoverSettings) -> tuple[ca.Function, Handover | str | None]:
+    """The policy a learned trial executes, and its hand-over.
+
+    Parameters
+    ----------
+    policy_fn : casadi.Function ``x`` -> ``u``, the trial's searched (squashed) policy
+    scenario : the scenario
+    gp : the trial's dynamics model
+    settings : the run's hand-over settings
+
+    Returns
+    -------
+    (casadi.Function, Handover or str or None)
+        With ``mode = "off"``: ``policy_fn`` and None. Otherwise the :func:`hybrid_policy` with the
+        :func:`lqr_handover` designed on ``gp``, and that hand-over; or, where the model gives none,
+        ``policy_fn`` and the reason (str).
+    """
+    if settings.mode == "off":
+        return policy_fn, None
+    handover = lqr_handover(scenario, gp, settings)
+    if isinstance(handover, str):
+        return policy_fn, handover
+    return hybrid_policy(policy_fn, handover, scenario), handover
 
 
 def handover_steps(handover: Handover, scenario: Scenario, observed: np.ndarray) -> int:

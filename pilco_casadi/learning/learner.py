@@ -598,16 +598,13 @@ class Learner:
     def _handover(self, gp: Any) -> _handover.Handover | str | None:
         """With ``settings.handover.mode = "lqr"``, make ``policy_fn`` the hybrid of the searched policy and the LQR
         hand-over on the trial's model; returns the hand-over, why there is none (str), or None when off."""
-        if self.settings.handover.mode == "off":
-            return None
         assert self.policy_fn is not None
-        handover = _handover.lqr_handover(self.scenario, gp, self.settings.handover)
+        self.policy_fn, handover = _handover.executed_policy(self.policy_fn, self.scenario, gp, self.settings.handover)
         if isinstance(handover, str):
             self.say(f"  hand-over: none in this trial, {handover}")
-            return handover
-        self.policy_fn = _handover.hybrid_policy(self.policy_fn, handover, self.scenario)
-        self.say(f"  hand-over: LQR gain {np.array2string(handover.K.ravel(), precision=3)} inside "
-                 f"dx'P dx <= {handover.level:.3g}")
+        elif handover is not None:
+            self.say(f"  hand-over: LQR gain {np.array2string(handover.K.ravel(), precision=3)} inside "
+                     f"dx'P dx <= {handover.level:.3g}")
         return handover
 
     def _evaluate(self, rec: TrialRecord) -> None:

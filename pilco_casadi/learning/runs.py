@@ -224,7 +224,4 @@ def trial_policy(out_dir: str | Path, trial: int) -> ca.Function:
     _, scenario, settings = read_run(out_dir)
     model = trial_model(out_dir, trial)
     policy = _horizon.controller_function(model.problem.structure, model.theta, scenario.u_max)
-    if settings.handover.mode == "off":
-        return policy
-    handover = _handover.lqr_handover(scenario, model.gp, settings.handover)
-    return policy if isinstance(handover, str) else _handover.hybrid_policy(policy, handover, scenario)
+    return _handover.executed_policy(policy, scenario, model.gp, settings.handover)[0]
