@@ -154,8 +154,11 @@ _LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.metho
 _FLAG_OF_SETTING = {key: "--" + option.replace("_", "-") for key, option in _LEARN_SETTING_OPTIONS}
 """The learn command's option of each settings key that one sets."""
 
-_LEARN_RUN_OPTIONS = (*(option for _, option in _LEARN_SETTING_OPTIONS), "random_trials", "centres", "start_spread",
-                      "horizon_start", "stop_when_solved", "no_compile")
+_SCENARIO_OPTIONS = ("random_trials", "centres", "start_spread", "horizon_start")
+"""The learn command's options that change a field of the scenario."""
+
+_LEARN_RUN_OPTIONS = (*(option for _, option in _LEARN_SETTING_OPTIONS), *_SCENARIO_OPTIONS, "stop_when_solved",
+                      "no_compile")
 """The learn command's options that say what a run computes (refused with ``--resume DIR`` alone): the settings
 above, the scenario's fields it changes, and the two switches."""
 
@@ -212,8 +215,8 @@ def _learn_settings(args: argparse.Namespace) -> tuple:
         if type(exc).__name__ != "TOMLDecodeError":
             raise
         raise InvalidArgumentError(f"{args.scenario}: not a valid TOML file: {exc}") from exc
-    changes = {key: getattr(args, key) for key in ("random_trials", "centres", "start_spread")
-               if getattr(args, key) is not None}  # options that are fields of the scenario
+    changes = {key: getattr(args, key) for key in _SCENARIO_OPTIONS
+               if key != "horizon_start" and getattr(args, key) is not None}  # fields of the same name; then:
     if args.horizon_start is not None:
         changes["horizon_start_s"] = None if args.horizon_start == "off" else args.horizon_start
     if changes:
@@ -272,20 +275,20 @@ def _scenario_defaults_line(args: argparse.Namespace, scenario: Scenario) -> str
         for k, v in kept.items())
 
 
-def _resume_hint(args: argparse.Namespace, scenario: Scenario, message: str) -> str | None:
-    """For a refused resume whose differences include a learn default of the scenario that no option replaced, or
-    are all in the fields of a built-in scenario: how to continue a run made before that default or that change
-    (None otherwise)."""
+def _resume_hint(args: argparse.Namespace, scenario: Scenario, exc: Exception) -> str | None:
+    """For a refused resume (``exc``, with the ``differences`` of ``checkpoint.check_compatible``) whose differences
+    include a learn default of the scenario that no option replaced, or are all in the fields of a built-in scenario
+    that no option changed: how to continue a run made before that default or that change (None otherwise)."""
     from pilco_casadi.learning.scenarios import SCENARIOS
 
-    if not message.startswith("resume: "):
+    keys = [d.split(": ", 1)[0] for d in getattr(exc, "differences", None) or []]
+    if not keys:
         return None
-    differ = [k for k in _defaults_in_force(args, scenario) if f"settings.{k}:" in message]
+    differ = [k for k in _defaults_in_force(args, scenario) if f"settings.{k}" in keys]
     if not differ:
-        options = [o for o in ("random_trials", "centres", "start_spread", "horizon_start")
-                   if getattr(args, o) is not None]  # options that change the scenario's fields
-        if (args.scenario in SCENARIOS and "Differences: scenario." in message and "; settings." not in message
-                and "scenario.name:" not in message and not options):  # the same built-in, changed since
+        changed = any(getattr(args, o) is not None for o in _SCENARIO_OPTIONS)
+        if (args.scenario in SCENARIOS and all(k.startswith("scenario.") for k in keys)
+                and "scenario.name" not in keys and not changed):  # the same built-in, changed since
             return (f"The built-in {scenario.name} differs from the run's scenario, made before it changed: "
                     f"--resume {args.resume} alone continues the run with its own scenario and settings")
         return None
@@ -340,7 +343,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         try:
             learner = Learner(scenario, settings, out, resume=args.resume is not None, overwrite=args.overwrite)
         except InvalidArgumentError as exc:
-            hint = _resume_hint(args, scenario, str(exc))
+            hint = _resume_hint(args, scenario, exc)
             if hint is None:
                 raise
             raise InvalidArgumentError(f"{exc}. {hint}") from None

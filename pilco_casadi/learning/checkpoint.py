@@ -526,7 +526,8 @@ def check_compatible(checkpoint: Checkpoint, scenario: dict[str, Any], settings:
     Raises
     ------
     ValueError
-        Listing every differing key with its saved and its current value.
+        Listing every differing key with its saved and its current value; its ``differences`` attribute holds
+        them as :func:`differences` gives them (``"scenario.centres: saved 50, now 30"``).
 
     Notes
     -----
@@ -538,10 +539,12 @@ def check_compatible(checkpoint: Checkpoint, scenario: dict[str, Any], settings:
     now_sc, now_st = _learned_trials_in_settings(scenario, settings)
     diff = differences(saved_sc, now_sc, "scenario") + differences(saved_st, now_st, "settings")
     if diff:
-        raise InvalidArgumentError(
+        err = InvalidArgumentError(
             "resume: the checkpoint was written with another scenario or other settings; a resumed run must use "
             "the same ones to continue the same run. Differences: " + "; ".join(diff)
         )
+        err.differences = diff  # type: ignore[attr-defined]
+        raise err
 
 
 def _learned_trials_in_settings(scenario: dict[str, Any], settings: dict[str, Any]) -> tuple[dict, dict]:
