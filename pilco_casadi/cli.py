@@ -424,8 +424,7 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    "trial")
     p.add_argument("--stop-rate", type=float, default=None, metavar="R",
                    help="with --stop-when-solved: stop at the first policy that solves at least this share of the "
-                   "--evaluate rollouts, in (0, 1] (default: the scenario's learn defaults, else 0.9, a robust "
-                   "policy; 1: every rollout solved)")
+                   "--evaluate rollouts, in (0, 1] (default 0.9, a robust policy; 1: every rollout solved)")
     p.add_argument("--on-plant-failure", choices=["continue", "stop"], default=None,
                    help="after a trial in which the FMU failed: go on learning (default) or stop the run")
     p.add_argument("--stall-trials", type=int, default=None, metavar="K",
