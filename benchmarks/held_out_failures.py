@@ -33,6 +33,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 
 import numpy as np
 from _results import merge_entry  # benchmarks/_results.py, beside this script
+from learning import HELD_OUT_SEED_OFFSET, ROLLOUTS  # benchmarks/learning.py: the held-out rollouts of its entries
 
 from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.learning.evaluation import success_rate
@@ -40,8 +41,6 @@ from pilco_casadi.learning.runs import load_policy, read_run
 from pilco_casadi.learning.scenarios import get_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
-HELD_OUT_SEED_OFFSET = 30_000  # as benchmarks/learning.py
-ROLLOUTS = 20
 LOST_COST = 0.5
 DISTANCES = (1.5, 2.0, 2.5, 3.0)
 

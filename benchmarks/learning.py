@@ -161,10 +161,12 @@ def spec_of(name: str, args: argparse.Namespace, out: Path) -> SweepSpec:
 def held_out_success(run: RunSpec) -> float | None:
     """The final policy's success over 20 held-out rollouts (None without a ``policy.casadi``)."""
     path = run.run_dir / "policy.casadi"
-    if not path.is_file():
-        return None
-    rng = np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed)
-    return success_rate(run.scenario, load_policy(path), rng, ROLLOUTS).rate
+    return held_out_rate(run, load_policy(path)) if path.is_file() else None
+
+
+def held_out_rate(run: RunSpec, policy) -> float:
+    """A policy's success over the run's 20 held-out rollouts (the same start states for every policy of the run)."""
+    return success_rate(run.scenario, policy, np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed), ROLLOUTS).rate
 
 
 def stopping_points(trials: list[dict]) -> list[int]:
@@ -188,11 +190,7 @@ def held_out_at(run: RunSpec, trials: list[dict], held_out: float | None) -> dic
     out = {}
     last = max((i for i, t in enumerate(trials) if t["kind"] == "learned"), default=None)
     for i in stopping_points(trials):
-        if i == last:
-            out[str(i)] = held_out
-        else:
-            rng = np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed)
-            out[str(i)] = success_rate(run.scenario, trial_policy(run.run_dir, i), rng, ROLLOUTS).rate
+        out[str(i)] = held_out if i == last else held_out_rate(run, trial_policy(run.run_dir, i))
     return out
 
 
