@@ -33,12 +33,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the pilco-casadi comman
 
 import numpy as np
 from _results import merge_entry  # benchmarks/_results.py, beside this script
-from learning import HELD_OUT_SEED_OFFSET, ROLLOUTS  # benchmarks/learning.py: the held-out rollouts of its entries
+from learning import held_out_evaluation  # benchmarks/learning.py: the held-out rollouts of its entries
 
 from pilco_casadi.errors import InvalidArgumentError
-from pilco_casadi.learning.evaluation import success_rate
 from pilco_casadi.learning.runs import load_policy, read_run
-from pilco_casadi.learning.scenarios import get_scenario
+from pilco_casadi.learning.scenarios import Scenario, get_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
 LOST_COST = 0.5
@@ -47,6 +46,31 @@ DISTANCES = (1.5, 2.0, 2.5, 3.0)
 
 def _quartiles(values: list[float]) -> list[float] | None:
     return None if not values else [float(v) for v in np.percentile(values, [25, 50, 75])]
+
+
+def _scenario_of(run: dict) -> Scenario:
+    """The scenario the run learned, as its checkpoint saved it; for a checkpoint of code that never landed, the
+    built-in scenario of its folder's name (the held-out check of :func:`main` guards it)."""
+    try:
+        return read_run(run["run_dir"])[1]
+    except InvalidArgumentError as exc:
+        name = Path(run["run_dir"]).name.split("-learn")[0]
+        print(f"{run['run_dir']}: {exc}; judged with the built-in {name} (the held-out check guards it)")
+        return get_scenario(name)
+
+
+def _sort_rollouts(scenario: Scenario, trajectories: list, kinds: dict[str, list[float]],
+                   near_peaks: list[float]) -> None:
+    """Add each rollout's start distance to its kind (solved, near miss, lost) and each near miss's peak cost."""
+    S0_inv = np.linalg.inv(scenario.S0)
+    for tr in trajectories:
+        window = tr.times >= tr.times[-1] - scenario.solved_window_s - 1e-9
+        peak = float(np.max(tr.costs[window]))
+        dx = tr.states[0] - scenario.mu0
+        kind = "solved" if peak < scenario.solved_cost else "near_miss" if peak < LOST_COST else "lost"
+        kinds[kind].append(float(np.sqrt(dx @ S0_inv @ dx)))
+        if kind == "near_miss":
+            near_peaks.append(peak)
 
 
 def main() -> None:
@@ -63,29 +87,14 @@ def main() -> None:
         for run in data[key]["runs"]:
             if not run.get("final_robust", run.get("experience_to_robust_s") is not None):
                 continue
-            try:
-                _, scenario, _ = read_run(run["run_dir"])  # the scenario the run learned, as it saved it
-            except InvalidArgumentError as exc:  # a checkpoint of code that never landed: the built-in of its name
-                name = Path(run["run_dir"]).name.split("-learn")[0]
-                print(f"{run['run_dir']}: {exc}; judged with the built-in {name} (the held-out check guards it)")
-                scenario = get_scenario(name)
+            scenario = _scenario_of(run)
             names.add(scenario.name)
-            S0_inv = np.linalg.inv(scenario.S0)
-            policy = load_policy(Path(run["run_dir"]) / "policy.casadi")
-            ev = success_rate(scenario, policy, np.random.default_rng(HELD_OUT_SEED_OFFSET + run["seed"]), ROLLOUTS)
+            ev = held_out_evaluation(scenario, run["seed"], load_policy(Path(run["run_dir"]) / "policy.casadi"))
             if ev.rate != run["held_out_success_20"]:
                 raise SystemExit(f"{key} seed {run['seed']}: held-out success {ev.rate}, the entry says "
                                  f"{run['held_out_success_20']}; the run folder or the code changed")
             by_stop.setdefault(f"{run['success_rate_20']:g}", []).append(ev.rate)
-            for tr in ev.trajectories:
-                window = tr.times >= tr.times[-1] - scenario.solved_window_s - 1e-9
-                peak = float(np.max(tr.costs[window]))
-                dx = tr.states[0] - scenario.mu0
-                distance = float(np.sqrt(dx @ S0_inv @ dx))
-                kind = "solved" if peak < scenario.solved_cost else "near_miss" if peak < LOST_COST else "lost"
-                kinds[kind].append(distance)
-                if kind == "near_miss":
-                    near_peaks.append(peak)
+            _sort_rollouts(scenario, ev.trajectories, kinds, near_peaks)
     if len(names) != 1:
         raise SystemExit(f"the entries are of several scenarios: {sorted(names)}")
     everything = [d for v in kinds.values() for d in v]

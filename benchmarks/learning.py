@@ -161,12 +161,13 @@ def spec_of(name: str, args: argparse.Namespace, out: Path) -> SweepSpec:
 def held_out_success(run: RunSpec) -> float | None:
     """The final policy's success over 20 held-out rollouts (None without a ``policy.casadi``)."""
     path = run.run_dir / "policy.casadi"
-    return held_out_rate(run, load_policy(path)) if path.is_file() else None
+    return held_out_evaluation(run.scenario, run.seed, load_policy(path)).rate if path.is_file() else None
 
 
-def held_out_rate(run: RunSpec, policy) -> float:
-    """A policy's success over the run's 20 held-out rollouts (the same start states for every policy of the run)."""
-    return success_rate(run.scenario, policy, np.random.default_rng(HELD_OUT_SEED_OFFSET + run.seed), ROLLOUTS).rate
+def held_out_evaluation(scenario, seed: int, policy):
+    """A policy's 20 held-out rollouts of the run with seed ``seed`` (the same start states and noise for every
+    policy of the run): :func:`pilco_casadi.learning.evaluation.success_rate`'s PolicyEvaluation."""
+    return success_rate(scenario, policy, np.random.default_rng(HELD_OUT_SEED_OFFSET + seed), ROLLOUTS)
 
 
 def stopping_points(trials: list[dict]) -> list[int]:
@@ -190,7 +191,8 @@ def held_out_at(run: RunSpec, trials: list[dict], held_out: float | None) -> dic
     out = {}
     last = max((i for i, t in enumerate(trials) if t["kind"] == "learned"), default=None)
     for i in stopping_points(trials):
-        out[str(i)] = held_out if i == last else held_out_rate(run, trial_policy(run.run_dir, i))
+        out[str(i)] = held_out if i == last else held_out_evaluation(run.scenario, run.seed,
+                                                                     trial_policy(run.run_dir, i)).rate
     return out
 
 
