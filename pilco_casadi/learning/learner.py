@@ -506,7 +506,7 @@ class Learner:
                  + (f" ({sc.centres} centres)" if sc.policy == "rbf" else "") + f", seed {self.settings.seed}"
                  + (f"; the policy search predicts from N(mu0, {sc.start_spread:g} S0)" if sc.start_spread != 1.0
                     else "")
-                 + (f"; from N(mu0, {sc.solved_start_spread:g} S0) once a learned trial is solved"
+                 + (f"; from N(mu0, {sc.solved_start_spread:g} S0) once {self._widening_rule()}"
                     if sc.solved_start_spread is not None and self.settings.controller == "policy" else "")
                  + (f"; the horizon grows from {sc.horizon_start_s:g} s" if sc.horizon_start_s is not None
                     and self.settings.controller == "policy" else ""))
@@ -552,9 +552,10 @@ class Learner:
         if steps < self.scenario.steps:
             self.say(f"  horizon: {steps} of {self.scenario.steps} steps ({steps * self.scenario.dt:g} s; "
                      f"curriculum)")
-        spread = self.scenario.search_spread(any(r.solved for r in self.records if r.kind == "learned"))
+        spread = self.scenario.search_spread(any(self.scenario.widens_search(r.solved, r.success_rate)
+                                                 for r in self.records if r.kind == "learned"))
         if spread != self.scenario.start_spread:
-            self.say(f"  search start: N(mu0, {spread:g} S0), a learned trial having been solved")
+            self.say(f"  search start: N(mu0, {spread:g} S0), {self._widened_by()}")
         problem = value_problem(self.scenario, gp, self.settings.compile, steps, spread)
         search = self._search(problem, b, self._constraint_search(problem))
         self.theta = search.theta
@@ -606,6 +607,20 @@ class Learner:
             self.say(f"  hand-over: LQR gain {np.array2string(handover.K.ravel(), precision=3)} inside "
                      f"dx'P dx <= {handover.level:.3g}")
         return handover
+
+    def _widening_rule(self) -> str:
+        """What starts the wider search of ``Scenario.solved_start_spread`` in this run, in words."""
+        rate = self.scenario.solved_spread_rate
+        if rate is None or self.settings.evaluation.rollouts == 0:
+            return "a learned trial is solved"
+        k = self.settings.evaluation.rollouts
+        return f"a learned policy solves at least {rate:g} of its {k} evaluation rollouts"
+
+    def _widened_by(self) -> str:
+        rate = self.scenario.solved_spread_rate
+        if rate is None or self.settings.evaluation.rollouts == 0:
+            return "a learned trial having been solved"
+        return f"a learned policy having solved at least {rate:g} of its evaluation rollouts"
 
     def _evaluate(self, rec: TrialRecord) -> None:
         """Judge the trial's executed policy over the fresh rollouts of ``settings.evaluation`` (not experience,

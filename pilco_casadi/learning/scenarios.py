@@ -25,8 +25,9 @@ Example TOML file (a pendulum FMU of one's own)::
     # kind = "quadratic"             # c = (xa - target)^T W (xa - target) instead of the saturating cost
 
 Further optional keys: ``policy = "linear"`` (default ``"rbf"``), ``centres``, ``random_trials``, ``trials``,
-``b0``, ``start_spread``, ``solved_start_spread``, ``horizon_start_s``, ``horizon_step_s``, ``horizon_end_cost``,
-``horizon_patience``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s``
+``b0``, ``start_spread``, ``solved_start_spread``, ``solved_spread_rate``, ``horizon_start_s``, ``horizon_step_s``,
+``horizon_end_cost``, ``horizon_patience``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``,
+``solved_window_s``
 (the fields of :class:`Scenario`), and chance constraints on states as ``[[constraints]]``
 tables (format in :mod:`pilco_casadi.learning.constraints`)::
 
@@ -69,6 +70,7 @@ from pilco_casadi._util.validation import (
     as_positive_float,
     as_positive_int,
     as_vector,
+    is_real_number,
 )
 from pilco_casadi.errors import InvalidArgumentError
 from pilco_casadi.learning.constraints import StateConstraint, constraint_sides
@@ -282,6 +284,12 @@ class Scenario:
         at all (``cartpole-hardware`` with k = 2 or 4), while the policies that swing up fail from the start
         states far out: after a solved trial the search has a swing-up to widen. A run that stops at its first
         robust policy changes only where that came after a solved trial that was not robust
+    solved_spread_rate : None (the default: any solved learned trial starts the wider search of
+        ``solved_start_spread``), or r in (0, 1]: a learned trial starts it when its policy solved at least r of
+        its evaluation rollouts (``LearnSettings.evaluation``; a trial that was not evaluated starts it when it was
+        solved, :meth:`widens_search`). One solved trial can be luck: a policy that solves 1 of 20 fresh starts
+        has no swing-up to widen yet, and a search from the wider start can then lose the swing-up it was
+        finding
     horizon_start_s : a horizon curriculum (None, the default, for none: every learned trial predicts and runs
         ``steps``): the first learned trial's policy search predicts ``ceil(horizon_start_s / dt)`` steps (at most
         ``steps``), and the trial runs that many steps on the plant, costing that much experience. After each
@@ -331,6 +339,7 @@ class Scenario:
     b0: float = 0.0
     start_spread: float = 1.0
     solved_start_spread: float | None = None
+    solved_spread_rate: float | None = None
     horizon_start_s: float | None = None
     horizon_step_s: float = 0.5
     horizon_end_cost: float = 0.5
@@ -378,6 +387,11 @@ class Scenario:
         self.start_spread = as_positive_float("start_spread", self.start_spread)
         if self.solved_start_spread is not None:
             self.solved_start_spread = as_positive_float("solved_start_spread", self.solved_start_spread)
+        if self.solved_spread_rate is not None:
+            if not is_real_number(self.solved_spread_rate) or not 0 < self.solved_spread_rate <= 1:
+                raise InvalidArgumentError(f"solved_spread_rate: expected None or a success rate in (0, 1], such as "
+                                           f"0.75, got {self.solved_spread_rate!r}")
+            self.solved_spread_rate = float(self.solved_spread_rate)
         if self.horizon_start_s is not None:
             self.horizon_start_s = as_positive_float("horizon_start_s", self.horizon_start_s)
         self.horizon_step_s = as_positive_float("horizon_step_s", self.horizon_step_s)
@@ -426,11 +440,20 @@ class Scenario:
 
     def search_spread(self, solved_before: bool) -> float:
         """k, the policy search's start distribution N(mu0, k S0) in a learned trial: ``start_spread``, or
-        ``solved_start_spread`` when it is set and a learned trial before this one was solved (``solved_before``).
+        ``solved_start_spread`` when it is set and a learned trial before this one started the wider search
+        (``solved_before``: :meth:`widens_search` of an earlier learned trial).
         """
         if solved_before and self.solved_start_spread is not None:
             return self.solved_start_spread
         return self.start_spread
+
+    def widens_search(self, solved: bool, success_rate: float | None) -> bool:
+        """Whether a learned trial starts the wider search of ``solved_start_spread`` for the trials after it: its
+        policy solved at least ``solved_spread_rate`` of its evaluation rollouts (``success_rate``), or, when that
+        rate is None or the trial was not evaluated (``success_rate`` None), the trial was ``solved``."""
+        if self.solved_spread_rate is None or success_rate is None:
+            return solved
+        return success_rate >= self.solved_spread_rate
 
     def horizon_steps(self, end_costs: list[float | None]) -> int:
         """The horizon (steps) of the next learned trial under the scenario's horizon curriculum.
