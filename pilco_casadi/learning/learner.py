@@ -84,7 +84,7 @@ from pilco_casadi.learning.settings import ROBUST_RATE, LearnSettings
 from pilco_casadi.moments import blocks as _moments
 from pilco_casadi.moments import horizon as _horizon
 
-__all__ = ["TrialRecord", "LearningResult", "Learner", "learn", "SEARCH_STARTS"]
+__all__ = ["TrialRecord", "LearningResult", "Learner", "learn", "SEARCH_STARTS", "compete_limit_trial"]
 
 SEARCH_STARTS = ("previous", "stall", "fresh", "perturbed", "kept")
 """Where a learned trial's policy search started: the current policy (the initial one before the first
@@ -286,6 +286,27 @@ def _competes_lost(records: list[TrialRecord], settings: LearnSettings, full: in
         close = rec.compete_gap is not None and rec.compete_gap < settings.stall.compete_close
         row = row + 1 if on_stall and rec.search_start in ("previous", "perturbed") and close else 0
     return row
+
+
+def _limit_restarts(records: list[TrialRecord], settings: LearnSettings, full: int | None = None) -> bool:
+    """Whether the compete limit (``stall.compete_limit``) turns the next search, if it is on a stall, into a
+    fresh restart: the current policy won the last ``compete_limit`` competing searches by little."""
+    limit = settings.stall.compete_limit
+    return settings.stall.mode == "compete" and bool(limit) and _competes_lost(records, settings, full) >= limit
+
+
+def compete_limit_trial(records: list[TrialRecord], settings: LearnSettings, full: int | None = None) -> int | None:
+    """The index of the first learned trial whose search on a stall the compete limit of ``settings`` turns into a
+    fresh restart, replaying ``records`` as the learner decides (``full``: the scenario's steps); None when no
+    trial's is. For the records of a run made with the same settings but no limit (or one that never fired), the
+    trials before that index are those the run with this limit makes, bit for bit: the limit changes nothing before
+    it fires, so a limit can be checked against finished runs without making them again."""
+    for i, rec in enumerate(records):
+        if rec.kind != "learned" or _stall(records[:i], settings, rec.horizon_steps or full, full) is None:
+            continue
+        if _limit_restarts(records[:i], settings, full):
+            return rec.index
+    return None
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -705,7 +726,7 @@ class Learner:
         stall = _stall(self.records, self.settings, problem.structure.T, self.scenario.steps)
         compete = bool(stall) and self.settings.stall.mode == "compete" and constraints is None
         limit = self.settings.stall.compete_limit
-        if compete and limit and _competes_lost(self.records, self.settings, self.scenario.steps) >= limit:
+        if compete and _limit_restarts(self.records, self.settings, self.scenario.steps):
             compete = False
             stall = (f"{stall}, and the current policy won the last {limit} competing search" + "es" * (limit > 1)
                      + f" by less than {self.settings.stall.compete_close:.0%} of the fresh objective")

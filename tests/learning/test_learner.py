@@ -184,7 +184,7 @@ def test_a_competing_stall_restart_executes_the_better_of_the_fresh_and_the_curr
 
 
 def test_the_competing_searches_a_stuck_policy_won_in_a_row_are_counted_from_the_records():
-    from pilco_casadi.learning.learner import TrialRecord, _competes_lost
+    from pilco_casadi.learning.learner import TrialRecord, _competes_lost, compete_limit_trial
 
     def won(index, cost, gap=0.05, start="previous"):  # the current policy won by 5 % of the fresh objective
         rec = _record(index, cost, start=start)
@@ -208,6 +208,11 @@ def test_the_competing_searches_a_stuck_policy_won_in_a_row_are_counted_from_the
     assert _competes_lost([*row[:5], won(5, 20.0, gap=0.2)], LearnSettings(stall=StallSettings(
         trials=2, mode="compete", compete_limit=2, compete_close=0.25))) == 3
     assert _competes_lost([*row[:5], won(5, 20.0, gap=None)], st) == 0  # a record from before the gap existed
+    # replayed on a run's records: trial 5 is the first whose stall search the limit of 2 turns into a restart
+    assert compete_limit_trial(row, st) == 5
+    assert compete_limit_trial(row, LearnSettings(stall=StallSettings(trials=2, mode="compete", compete_limit=3))) \
+        is None  # 3 wins in a row only before a trial 6 that these records do not have
+    assert compete_limit_trial(row, LearnSettings(stall=StallSettings(trials=2, mode="compete"))) is None  # no limit
     # the gap is part of the record a checkpoint stores, so a resumed run counts the same row
     stored = [TrialRecord.from_dict(json.loads(json.dumps(dataclasses.asdict(r)))) for r in row]
     assert [r.compete_gap for r in stored] == [None, None, None, 0.05, 0.05, 0.05]
