@@ -201,7 +201,9 @@ def stop_view(data: dict, rate: float) -> dict:
     first policy that reached ``rate`` (``--at R``; R = 0.9: the learn defaults, the same runs up to there): such a
     run counts as robust after the experience up to there, with the held-out success of that policy
     (``held_out_at``). A run that never reached ``rate`` would have run to its end, as it did, and is judged as its
-    entry judges it (by its final policy). The other entries are left as they are."""
+    entry judges it (by its final policy). The targets are judged again on the runs so viewed; their wall times stay
+    those of the whole runs, which went on past the stop viewed (an upper bound). The other entries are left as they
+    are."""
     out = {}
     for key, entry in data.items():
         stop = entry.get("stop_rate")
@@ -216,7 +218,9 @@ def stop_view(data: dict, rate: float) -> dict:
             else:
                 runs.append({**r, "experience_to_robust_s": r["trials"][at]["experience_s"],
                              "held_out_success_20": r["held_out_at"][str(at)]})
-        out[key] = {**entry, "stop_rate": None, "runs": runs, "targets": None, "viewed_at": rate}
+        targets = entry.get("targets")
+        out[key] = {**entry, "stop_rate": None, "runs": runs, "viewed_at": rate,
+                    "targets": None if targets is None else targets_against(targets["target"], runs)}
     return out
 
 
@@ -241,8 +245,12 @@ def judged_experience(run: dict, stop_rate: float | None = None) -> float | None
 def targets_of(name: str, runs: list[dict], stop_rate: float | None = None) -> dict | None:
     """The issue's targets of scenario ``name`` against the runs (None for a scenario without targets)."""
     target = TARGETS.get(name)
-    if target is None:
-        return None
+    return None if target is None else targets_against(target, runs, stop_rate)
+
+
+def targets_against(target: dict, runs: list[dict], stop_rate: float | None = None) -> dict:
+    """The targets ``target`` (a value of :data:`TARGETS`) against the runs, judged as :func:`judged_experience`
+    judges them under ``stop_rate``."""
     robust = [r for r in runs if judged_experience(r, stop_rate) is not None]
     success = [r["held_out_success_20"] for r in robust]
     measured = {

@@ -85,6 +85,19 @@ def test_a_stop_rate_entry_seen_at_a_lower_rate_is_the_run_that_stopped_there(be
     assert bench.stop_view({"e": {"runs": strict, "stop_rate": 0.95}}, 1.0)["e"]["stop_rate"] == 0.95  # not higher
 
 
+def test_the_targets_of_an_entry_seen_at_a_lower_rate_are_judged_on_the_runs_so_viewed(bench):
+    # five runs of 20 of 20 at the end; at 0.9 each stopped at 5 s, one of them with 0.8 held out
+    runs = [{**_run(s, None, 17.5, True, 1.0), "trials": _trials(0.9, 1.0),
+             "held_out_at": {"1": 0.8 if s == 1 else 1.0, "2": 1.0}} for s in range(1, 6)]
+    target = bench.TARGETS["cartpole"]
+    entry = {"runs": runs, "stop_rate": 1.0, "targets": bench.targets_against(target, runs, 1.0)}
+    assert entry["targets"]["met"]["min_success"] and not entry["targets"]["met"]["median_experience_s"]
+    viewed = bench.stop_view({"e": entry}, 0.9)["e"]["targets"]
+    assert viewed["measured"]["min_success"] == 0.8 and viewed["measured"]["median_experience_s"] == 5.0
+    assert not viewed["met"]["min_success"] and viewed["met"]["median_experience_s"]
+    assert "| min_success |" in bench.table(["e"], bench.stop_view({"e": entry}, 0.9))
+
+
 def test_the_held_out_policies_are_rebuilt_only_where_the_run_went_on_past_them(bench):
     class Run:  # a run whose folder is never read: its only stopping point is its final policy, or it has none
         seed, scenario, run_dir = 1, None, None
