@@ -145,7 +145,7 @@ _LEARN_SETTING_OPTIONS = (("seed", "seed"), ("trials", "trials"), ("search.metho
                           ("search.max_iter", "max_iter"), ("search.max_time_s", "max_search_time"),
                           ("search.constraints", "constraints"), ("on_plant_failure", "on_plant_failure"),
                           ("stall.trials", "stall_trials"), ("stall.mode", "stall_mode"),
-                          ("stall.compete_limit", "compete_limit"),
+                          ("stall.compete_limit", "compete_limit"), ("stall.compete_close", "compete_close"),
                           ("evaluation.rollouts", "evaluate"), ("stop_rate", "stop_rate"), ("starts.n", "starts"),
                           ("handover.mode", "handover"),
                           ("controller", "controller"), ("mpc.horizon", "mpc_horizon"))
@@ -438,9 +438,12 @@ def _add_learn(subparsers: argparse._SubParsersAction) -> None:
                    f"default {STALL_MODE}")
     p.add_argument("--compete-limit", type=int, default=None, metavar="L",
                    help="with --stall-mode compete: after L competing searches in a row that the current policy won "
-                   "by less than 15 %% of the fresh search's objective (StallSettings.compete_close), the next search "
-                   "on a stall starts from fresh policies alone (default: the scenario's learn defaults, else 0: no "
-                   "limit)")
+                   "by less than a share of the fresh search's objective (StallSettings.compete_close: 15 %%, 25 %% "
+                   "for the cart-pole), the next search on a stall starts from fresh policies alone (default: the "
+                   "scenario's learn defaults, 2 for the cart-pole, else 0: no limit)")
+    p.add_argument("--compete-close", type=float, default=None, metavar="SHARE",
+                   help="with --compete-limit: a win by less than this share of the fresh search's objective counts "
+                   "towards the limit (default: the scenario's learn defaults, 0.25 for the cart-pole, else 0.15)")
     p.add_argument("--no-compile", action="store_true",
                    help="evaluate the horizon on CasADi's virtual machine only, without native kernels (slower)")
     p.add_argument("--require-solved", action="store_true", help="exit with status 1 when no trial solved the task")
@@ -541,7 +544,8 @@ def learn_defaults(rollouts: int = EVALUATE_ROLLOUTS, scenario: Scenario | None 
     """The settings of ``pilco-casadi learn SCENARIO`` without options, apart from its seed and
     ``--stop-when-solved``: every learned policy judged over ``rollouts`` fresh rollouts, the hand-over
     (:data:`HANDOVER`) and restarts on a stall (:data:`STALL_TRIALS`, :data:`STALL_MODE`), then the scenario's own
-    changes to them (``Scenario.learn_defaults``; ``starts.n = 2`` for ``cartpole-hardware``). A sweep's runs start
+    changes to them (``Scenario.learn_defaults``; ``starts.n = 2`` for ``cartpole-hardware``, a compete limit for
+    ``cartpole``). A sweep's runs start
     from them, and ``benchmarks/learning.py`` measures them.
 
     Parameters

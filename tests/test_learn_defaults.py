@@ -34,9 +34,25 @@ def _learn(*options):
     return args, *_learn_settings(args)
 
 
-def test_only_the_hardware_cartpole_has_defaults_of_its_own_two_searches_per_trial():
+OWN_DEFAULTS = {"cartpole-hardware": {"starts.n": 2},
+                "cartpole": {"stall.compete_limit": 2, "stall.compete_close": 0.25}}
+
+
+def test_the_hardware_cartpole_searches_twice_per_trial_and_the_cartpole_limits_competing_searches():
     assert {name: get_scenario(name).learn_defaults for name in SCENARIOS} == {
-        name: ({"starts.n": 2} if name == "cartpole-hardware" else {}) for name in SCENARIOS}
+        name: OWN_DEFAULTS.get(name, {}) for name in SCENARIOS}
+
+
+def test_the_cartpole_learns_with_its_compete_limit_and_its_option_replaces_it():
+    _, _, cartpole = _learn("cartpole")
+    assert (cartpole.stall.mode, cartpole.stall.compete_limit, cartpole.stall.compete_close) == ("compete", 2, 0.25)
+    _, _, unlimited = _learn("cartpole", "--compete-limit", "0")
+    assert (unlimited.stall.compete_limit, unlimited.stall.compete_close) == (0, 0.25)
+    _, _, closer = _learn("cartpole", "--compete-close", "0.15")
+    assert (closer.stall.compete_limit, closer.stall.compete_close) == (2, 0.15)
+    with pytest.raises(InvalidArgumentError, match="--compete-close -1"):
+        _learn("cartpole", "--compete-close", "-1")
+    assert learn_defaults(scenario=get_scenario("cartpole-track")).stall.compete_limit == 0
 
 
 def test_the_learn_command_takes_them_unless_an_option_says_otherwise():
@@ -48,7 +64,7 @@ def test_the_learn_command_takes_them_unless_an_option_says_otherwise():
     # nothing else changes, and a scenario without defaults of its own gets the command's
     assert LearnSettings.from_dict({**hardware.to_dict(), "starts": {"n": 1, "perturbation": 0.1}}) == \
         _learn("cartpole-hardware", "--starts", "1")[2]
-    assert _learn("cartpole")[2] == learn_defaults() and _learn("cartpole")[2].starts.n == 1
+    assert _learn("pendulum")[2] == learn_defaults() and _learn("pendulum")[2].starts.n == 1
 
 
 def test_the_learn_command_names_the_defaults_in_force():
@@ -62,6 +78,10 @@ def test_the_learn_command_names_the_defaults_in_force():
     args, scenario, _ = _learn("cartpole-hardware", "--starts", "1")
     assert _scenario_defaults_line(args, scenario) is None
     args, scenario, _ = _learn("cartpole")
+    assert _scenario_defaults_line(args, scenario) == (
+        "cartpole: the scenario's learn defaults stall.compete_limit=2 (--compete-limit to change), "
+        "stall.compete_close=0.25 (--compete-close to change)")
+    args, scenario, _ = _learn("pendulum")
     assert _scenario_defaults_line(args, scenario) is None
 
 

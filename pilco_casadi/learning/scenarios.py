@@ -597,6 +597,16 @@ CARTPOLE_START_SPREAD = 2.0
 
 
 def _cartpole() -> Scenario:
+    """The cart-pole swing-up of the paper's simulation (section 3): 10 Hz, 4 s trials, cost width 0.25 m.
+
+    The policy search predicts from 2 S0 (``start_spread``). The learn command limits the competing searches
+    on a stall (``learn_defaults``: ``stall.compete_limit = 2``, ``stall.compete_close = 0.25``): the three runs of
+    the seeds 20-79 that the competing restart left stuck (63, 66 and 76) each kept a policy predicted at 27-28 of
+    40 that solved no evaluation rollout, because it won every competing search by 11-23 % of the fresh
+    search's objective. After two such wins in a row the next search starts from fresh policies alone. Replayed
+    on the records of the other 57 runs, the limit fires in none, so they are the same runs; the three become
+    robust after 48, 40 and 44 s (seed 76 unseen when the limit was chosen on 63 and 66; the README's figures).
+    """
     # augmented state [x, dx, theta, dtheta, sin theta, cos theta]: the tip depends on (x, sin, cos)
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.25)
@@ -605,6 +615,7 @@ def _cartpole() -> Scenario:
         dt=0.1, duration_s=4.0, mu0=np.zeros(4), S0=np.full(4, 0.1**2), u_max=np.array([10.0]),
         cost_target=target, cost_W=W, start_spread=CARTPOLE_START_SPREAD,
         gp_inputs=[0, 1, 3, 4, 5], policy_inputs=[0, 1, 3, 4, 5], random_trials=1, trials=15, centres=50,
+        learn_defaults={"stall.compete_limit": 2, "stall.compete_close": 0.25},
     )
 
 
@@ -665,8 +676,9 @@ def _cartpole_hardware() -> Scenario:
 def _cartpole_track() -> Scenario:
     # the cart-pole on a track of +-TRACK_HALF_LENGTH_M: the cart held within it with probability >= 0.95 at
     # every predicted step (the unconstrained cart-pole's policies leave it; benchmarks/track.py measures how far)
-    # the policy search predicts from S0 itself, as in the measurements of benchmarks/track.py
-    return _cartpole().replace(name="cartpole-track", start_spread=1.0, constraints=[
+    # the policy search predicts from S0 itself, as in the measurements of benchmarks/track.py; no compete limit
+    # (learn_defaults): the constrained search restarts on a stall instead of competing
+    return _cartpole().replace(name="cartpole-track", start_spread=1.0, learn_defaults={}, constraints=[
         StateConstraint("x", -TRACK_HALF_LENGTH_M, TRACK_HALF_LENGTH_M, delta=0.05)])
 
 
