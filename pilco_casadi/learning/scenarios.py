@@ -660,7 +660,9 @@ def _cartpole_hardware() -> Scenario:
     a search from 2 S0 from the first trial on found no swing-up. On the seeds 90-99, measured after the choice
     (made on 80-89), the policies at which the learn command stops (the first robust ones) reach 0.95 held out in
     7 of 10 runs against 5 of 10 before, after a median of 20 s of experience against 17.5 s (the README's
-    figures). Any solved trial starts the wider search, a lucky one too, which made some runs robust later.
+    figures). Any solved trial starts the wider search, a lucky one too, which made some runs robust later; a start
+    at an evaluated success of 0.75 instead (``solved_spread_rate``) saved experience on the two unseen runs of
+    100-119 it changed but not held-out success, so it is a setting, not this scenario's default.
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
