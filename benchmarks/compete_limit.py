@@ -8,12 +8,14 @@ the changed ones need to be made again with the limit.
 
 Usage::
 
-    python3 benchmarks/compete_limit.py --limit 2 --close 0.25 runs/benchmark/cartpole-learn-seeds70-stop1-seed*
+    python3 benchmarks/compete_limit.py --limit 2 --close 0.25 --key cartpole-seeds70-79 \
+        runs/benchmark/cartpole-learn-seeds70-stop1-seed*
 
 For every run folder: the learned trial at which the limit would first restart the search (``null``: none, the
 run is the same with the limit) and the current policy's winning margins over the fresh searches
-(``TrialRecord.compete_gap``) in its competing searches. The rows go to ``benchmarks/results/compete_limit.json``,
-keyed by the limit and the share.
+(``TrialRecord.compete_gap``) in its competing searches. The rows go to ``benchmarks/results/compete_limit.json``
+under ``KEY-limit<L>-close<C>`` (``--key`` names the runs replayed, so replays of other runs keep their own
+rows).
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="+", type=Path, help="run folders (with checkpoint.json)")
     p.add_argument("--limit", type=int, required=True, help="StallSettings.compete_limit to replay")
+    p.add_argument("--key", required=True, help="names the runs replayed in the results file, such as "
+                   "cartpole-seeds20-79")
     p.add_argument("--close", type=float, default=StallSettings().compete_close,
                    help="StallSettings.compete_close to replay (default %(default)s)")
     args = p.parse_args(argv)
@@ -60,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     changed = [r["run"] for r in rows if r["changes_at"] is not None]
     print(f"{len(changed)} of {len(rows)} runs change with compete_limit = {args.limit}, compete_close = {args.close:g}"
           + (f": {', '.join(changed)}" if changed else ""))
-    merge_entry(RESULTS / "compete_limit.json", f"limit{args.limit}-close{args.close:g}", rows)
+    merge_entry(RESULTS / "compete_limit.json", f"{args.key}-limit{args.limit}-close{args.close:g}", rows)
     return 0
 
 

@@ -4,10 +4,10 @@ Two sets of settings (``--defaults``): ``learn``, those of ``pilco-casadi learn 
 (every learned policy judged over 20 fresh rollouts, the run stopped at its first robust one, the LQR hand-over,
 restarts after 3 stuck trials: :func:`pilco_casadi.cli.learn_defaults`; the scenario's own search settings, such as
 the cart-pole's wider start of the search, ``start_spread``, and its own learn defaults, ``Scenario.learn_defaults``,
-two searches per trial for ``cartpole-hardware``), the default, and ``paper``, the paper's Algorithm 1 (the
-policies judged after the run, stopped at the first solved trial, the search predicting from the scenario's S0
-itself, one search per trial). ``--set KEY=VALUE`` changes a setting as in ``pilco-casadi sweep`` (``--set
-starts.n=2``); give such runs a ``--tag``.
+two searches per trial for ``cartpole-hardware``, a compete limit for ``cartpole``), the default, and ``paper``,
+the paper's Algorithm 1 (the policies judged after the run, stopped at the first solved trial, the search
+predicting from the scenario's S0 itself, one search per trial). ``--set KEY=VALUE`` changes a setting as in
+``pilco-casadi sweep`` (``--set starts.n=2``); give such runs a ``--tag``.
 
 For every scenario and seed: solved or not, experience to solve and to robust success (s of plant interaction up
 to the first solved trial, and up to the first learned trial whose policy solves at least 90 % of 20 fresh

@@ -573,10 +573,11 @@ class Learner:
         if steps < self.scenario.steps:
             self.say(f"  horizon: {steps} of {self.scenario.steps} steps ({steps * self.scenario.dt:g} s; "
                      f"curriculum)")
-        spread = self.scenario.search_spread(any(self.scenario.widens_search(r.solved, r.success_rate)
-                                                 for r in self.records if r.kind == "learned"))
-        if spread != self.scenario.start_spread:
-            self.say(f"  search start: N(mu0, {spread:g} S0), {self._widened_by()}")
+        widened_by = next((r for r in self.records if r.kind == "learned"
+                           and self.scenario.widens_search(r.solved, r.success_rate)), None)
+        spread = self.scenario.search_spread(widened_by is not None)
+        if spread != self.scenario.start_spread and widened_by is not None:
+            self.say(f"  search start: N(mu0, {spread:g} S0), {self._widened_by(widened_by)}")
         problem = value_problem(self.scenario, gp, self.settings.compile, steps, spread)
         search = self._search(problem, b, self._constraint_search(problem))
         self.theta = search.theta
@@ -635,13 +636,18 @@ class Learner:
         if rate is None or self.settings.evaluation.rollouts == 0:
             return "a learned trial is solved"
         k = self.settings.evaluation.rollouts
-        return f"a learned policy solves at least {rate:g} of its {k} evaluation rollouts"
+        return (f"a learned policy solves at least {rate:g} of its {k} evaluation rollouts (a trial not evaluated: "
+                f"once it is solved)")
 
-    def _widened_by(self) -> str:
+    def _widened_by(self, rec: TrialRecord) -> str:
+        """Why the wider search is on, after the learned trial ``rec`` that started it: its policy's evaluated
+        success under ``solved_spread_rate``, or its being solved (the rule without a rate, or a trial not
+        evaluated)."""
         rate = self.scenario.solved_spread_rate
-        if rate is None or self.settings.evaluation.rollouts == 0:
-            return "a learned trial having been solved"
-        return f"a learned policy having solved at least {rate:g} of its evaluation rollouts"
+        if rate is not None and rec.success_rate is not None:
+            return (f"trial {rec.index}'s policy having solved {rec.success_rate:.2f} of its evaluation rollouts "
+                    f"(at least {rate:g})")
+        return f"trial {rec.index} having been solved"
 
     def _evaluate(self, rec: TrialRecord) -> None:
         """Judge the trial's executed policy over the fresh rollouts of ``settings.evaluation`` (not experience,

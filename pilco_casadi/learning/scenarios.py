@@ -601,7 +601,7 @@ def _cartpole() -> Scenario:
 
     The policy search predicts from 2 S0 (``start_spread``). The learn command limits the competing searches
     on a stall (``learn_defaults``: ``stall.compete_limit = 2``, ``stall.compete_close = 0.25``): the three runs of
-    the seeds 20-79 that the competing restart left stuck (63, 66 and 76) each kept a policy predicted at 27-28 of
+    the seeds 20-79 that the competing restart left stuck (63, 66 and 76) each kept a policy predicted at 27-30 of
     40 that solved no evaluation rollout, because it won every competing search by 11-23 % of the fresh
     search's objective. After two such wins in a row the next search starts from fresh policies alone. Replayed
     on the records of the other 57 runs, the limit fires in none, so they are the same runs; the three become
@@ -661,8 +661,8 @@ def _cartpole_hardware() -> Scenario:
     (made on 80-89), the policies at which the learn command stops (the first robust ones) reach 0.95 held out in
     7 of 10 runs against 5 of 10 before, after a median of 20 s of experience against 17.5 s (the README's
     figures). Any solved trial starts the wider search, a lucky one too, which made some runs robust later; a start
-    at an evaluated success of 0.75 instead (``solved_spread_rate``) saved experience on the two unseen runs of
-    100-119 it changed but not held-out success, so it is a setting, not this scenario's default.
+    at an evaluated success of 0.75 instead (``solved_spread_rate``) changed 4 of the unseen runs of 100-119: 3
+    robust sooner, 3 of the 4 less robust held out, so it is a setting, not this scenario's default.
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)

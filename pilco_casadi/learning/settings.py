@@ -98,7 +98,9 @@ class StallSettings:
         policy won by more, ends the row. The count follows from the records (``TrialRecord.compete_gap``), so
         a resumed run counts as the run did. Off by default: with L = 3 two of those three seeds end robust, but
         on the unseen seeds 60-79 it changed two runs, one for the better and one for the worse (a policy that
-        was slowly improving was thrown away; the README's figures).
+        was slowly improving was thrown away; the README's figures). The cart-pole's learn defaults set L = 2
+        with ``compete_close = 0.25`` (:func:`~pilco_casadi.learning.learner.compete_limit_trial` replays a
+        limit on finished runs).
     compete_close : see ``compete_limit``: a share of the best fresh start's objective, (J_fresh - J_current) /
         |J_fresh|, a finite number > 0
     """

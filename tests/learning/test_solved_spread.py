@@ -80,4 +80,6 @@ def test_with_a_spread_rate_the_search_widens_after_the_first_policy_that_reache
     assert [r.search_spread for r in learned] == [1.0] * (first_rate + 1) + [2.0] * (len(learned) - first_rate - 1)
     out = capsys.readouterr().out
     assert "from N(mu0, 2 S0) once a learned policy solves at least 0.5 of its 8 evaluation rollouts" in out
-    assert "search start: N(mu0, 2 S0), a learned policy having solved at least 0.5 of its evaluation rollouts" in out
+    widened = learned[first_rate]
+    assert (f"search start: N(mu0, 2 S0), trial {widened.index}'s policy having solved {widened.success_rate:.2f} of "
+            f"its evaluation rollouts (at least 0.5)") in out
