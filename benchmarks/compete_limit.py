@@ -21,6 +21,7 @@ rows).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from _results import merge_entry  # benchmarks/_results.py, beside this script
 
 from pilco_casadi.learning.checkpoint import read_checkpoint
 from pilco_casadi.learning.learner import TrialRecord, compete_limit_trial
+from pilco_casadi.learning.scenarios import Scenario
 from pilco_casadi.learning.settings import EvaluationSettings, LearnSettings, StallSettings
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -37,12 +39,13 @@ def replay(folder: Path, limit: int, close: float) -> dict:
     """The replay of one run folder: where the limit would first fire (``changes_at``), and the run's margins."""
     ck = read_checkpoint(folder)
     # the stall rule and the limit read the stall and evaluation settings alone; runs of older layouts have them too
-    stall = {**ck.settings["stall"], "compete_limit": limit, "compete_close": close}
-    settings = LearnSettings(stall=StallSettings(**stall), evaluation=EvaluationSettings(**ck.settings["evaluation"]))
-    if StallSettings(**ck.settings["stall"]).compete_limit:
+    saved = StallSettings(**ck.settings["stall"])
+    if saved.compete_limit:
         raise SystemExit(f"{folder}: the run was made with a compete limit already; replay runs made without one")
+    settings = LearnSettings(stall=dataclasses.replace(saved, compete_limit=limit, compete_close=close),
+                             evaluation=EvaluationSettings(**ck.settings["evaluation"]))
     records = [TrialRecord.from_dict(r) for r in ck.records]
-    steps = int(round(ck.scenario["duration_s"] / ck.scenario["dt"]))
+    steps = Scenario.from_dict(ck.scenario).steps
     return {"run": folder.name, "trials": len(records), "changes_at": compete_limit_trial(records, settings, steps),
             "compete_gaps": [round(r.compete_gap, 4) for r in records if r.compete_gap is not None]}
 

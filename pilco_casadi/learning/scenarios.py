@@ -438,12 +438,12 @@ class Scenario:
         """Number of control steps T of a trial and of the prediction horizon."""
         return int(round(self.duration_s / self.dt))
 
-    def search_spread(self, solved_before: bool) -> float:
+    def search_spread(self, widened: bool) -> float:
         """k, the policy search's start distribution N(mu0, k S0) in a learned trial: ``start_spread``, or
         ``solved_start_spread`` when it is set and a learned trial before this one started the wider search
-        (``solved_before``: :meth:`widens_search` of an earlier learned trial).
+        (``widened``: :meth:`widens_search` of an earlier learned trial).
         """
-        if solved_before and self.solved_start_spread is not None:
+        if widened and self.solved_start_spread is not None:
             return self.solved_start_spread
         return self.start_spread
 
