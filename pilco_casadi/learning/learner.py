@@ -639,8 +639,7 @@ class Learner:
         earlier learned trial started it (``Scenario.solved_start_spread``), and made again from the scenario's
         start where that drops the swing-up (``Scenario.solved_spread_keep``). Returns the objective and the search
         of the policy to execute, the start spread k of that objective, and the record's ``widening``."""
-        widened_by = next((r for r in self.records if r.kind == "learned"
-                           and self.scenario.widens_search(r.solved, r.success_rate)), None)
+        widened_by = next((r for r in self.records if r.kind == "learned" and self._widens_search(r)), None)
         spread = self.scenario.search_spread(widened_by is not None)
         if spread != self.scenario.start_spread and widened_by is not None:
             self.say(f"  search start: N(mu0, {spread:g} S0), {self._widened_by(widened_by)}")
@@ -673,24 +672,41 @@ class Learner:
         return nominal, _Search(again.theta, again.start, search.wall_s + again.wall_s,
                                 search.iterations + again.iterations, again.message, again.compete_gap), widening
 
+    def _widens_search(self, rec: TrialRecord) -> bool:
+        """Whether the learned trial ``rec`` started the wider search (``Scenario.widens_search``)."""
+        steps = rec.horizon_steps if rec.horizon_steps is not None else self.scenario.steps
+        return self.scenario.widens_search(rec.solved, rec.success_rate, rec.predicted_cost, steps)
+
     def _widening_rule(self) -> str:
         """What starts the wider search of ``Scenario.solved_start_spread`` in this run, in words."""
-        rate = self.scenario.solved_spread_rate
+        sc = self.scenario
+        rate = sc.solved_spread_rate
         if rate is None or self.settings.evaluation.rollouts == 0:
-            return "a learned trial is solved"
-        k = self.settings.evaluation.rollouts
-        return (f"a learned policy solves at least {rate:g} of its {k} evaluation rollouts (a trial not evaluated: "
-                f"once it is solved)")
+            rule = "a learned trial is solved"
+        else:
+            k = self.settings.evaluation.rollouts
+            rule = (f"a learned policy solves at least {rate:g} of its {k} evaluation rollouts (a trial not evaluated: "
+                    f"once it is solved)")
+        if sc.solved_spread_cost is not None:
+            rule += (f" and is predicted at most {sc.solved_spread_cost:g} x the horizon's steps from "
+                     f"N(mu0, {sc.start_spread:g} S0)")
+        return rule
 
     def _widened_by(self, rec: TrialRecord) -> str:
         """Why the wider search is on, after the learned trial ``rec`` that started it: its policy's evaluated
         success under ``solved_spread_rate``, or its being solved (the rule without a rate, or a trial not
-        evaluated)."""
-        rate = self.scenario.solved_spread_rate
+        evaluated), and its predicted cost under ``solved_spread_cost``."""
+        sc = self.scenario
+        rate = sc.solved_spread_rate
         if rate is not None and rec.success_rate is not None:
-            return (f"trial {rec.index}'s policy having solved {rec.success_rate:.2f} of its evaluation rollouts "
-                    f"(at least {rate:g})")
-        return f"trial {rec.index} having been solved"
+            why = (f"trial {rec.index}'s policy having solved {rec.success_rate:.2f} of its evaluation rollouts "
+                   f"(at least {rate:g})")
+        else:
+            why = f"trial {rec.index} having been solved"
+        if sc.solved_spread_cost is not None and rec.predicted_cost is not None:
+            steps = rec.horizon_steps if rec.horizon_steps is not None else sc.steps
+            why += f", predicted at {rec.predicted_cost:.2f} (at most {sc.solved_spread_cost:g} x {steps})"
+        return why
 
     def _evaluate(self, rec: TrialRecord) -> None:
         """Judge the trial's executed policy over the fresh rollouts of ``settings.evaluation`` (not experience,

@@ -25,10 +25,9 @@ Example TOML file (a pendulum FMU of one's own)::
     # kind = "quadratic"             # c = (xa - target)^T W (xa - target) instead of the saturating cost
 
 Further optional keys: ``policy = "linear"`` (default ``"rbf"``), ``centres``, ``random_trials``, ``trials``,
-``b0``, ``start_spread``, ``solved_start_spread``, ``solved_spread_rate``, ``solved_spread_keep``, ``horizon_start_s``,
-``horizon_step_s``,
-``horizon_end_cost``, ``horizon_patience``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``,
-``solved_window_s``
+``b0``, ``start_spread``, ``solved_start_spread``, ``solved_spread_rate``, ``solved_spread_cost``,
+``solved_spread_keep``, ``horizon_start_s``, ``horizon_step_s``, ``horizon_end_cost``, ``horizon_patience``,
+``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s``
 (the fields of :class:`Scenario`), and chance constraints on states as ``[[constraints]]``
 tables (format in :mod:`pilco_casadi.learning.constraints`)::
 
@@ -291,6 +290,12 @@ class Scenario:
         solved, :meth:`widens_search`). One solved trial can be luck: a policy that solves 1 of 20 fresh starts
         has no swing-up to widen yet, and a search from the wider start can then lose the swing-up it was
         finding
+    solved_spread_cost : None (the default: the policy's predicted cost does not matter), or c in (0, 1]: a learned
+        trial starts the wider search of ``solved_start_spread`` only when, besides the rule above, its policy is
+        predicted at a cost of at most c times its horizon's steps (its search's objective, from N(mu0,
+        ``start_spread`` S0); :meth:`widens_search`). A lucky solved trial of a policy that does not swing up is
+        predicted near doing nothing (``cartpole-hardware``: 18.3-20.0 of 25), a swing-up far below (4.5-6.7): a
+        wider search from the first has no swing-up to widen, and stays near 20 for trials
     solved_spread_keep : None (the default: the wider search's policy is executed as it is found), or q in (0, 1]:
         in a trial that searches from the wider start, the searched policy's predicted cost from N(mu0,
         ``start_spread`` S0) may rise above that of the policy the search started from (both on the trial's model)
@@ -351,6 +356,7 @@ class Scenario:
     start_spread: float = 1.0
     solved_start_spread: float | None = None
     solved_spread_rate: float | None = None
+    solved_spread_cost: float | None = None
     solved_spread_keep: float | None = None
     horizon_start_s: float | None = None
     horizon_step_s: float = 0.5
@@ -404,6 +410,11 @@ class Scenario:
                 raise InvalidArgumentError(f"solved_spread_rate: expected None or a success rate in (0, 1], such as "
                                            f"0.75, got {self.solved_spread_rate!r}")
             self.solved_spread_rate = float(self.solved_spread_rate)
+        if self.solved_spread_cost is not None:
+            if not is_real_number(self.solved_spread_cost) or not 0 < self.solved_spread_cost <= 1:
+                raise InvalidArgumentError(f"solved_spread_cost: expected None or a share of the horizon in (0, 1], "
+                                           f"such as 0.5, got {self.solved_spread_cost!r}")
+            self.solved_spread_cost = float(self.solved_spread_cost)
         if self.solved_spread_keep is not None:
             if not is_real_number(self.solved_spread_keep) or not 0 < self.solved_spread_keep <= 1:
                 raise InvalidArgumentError(f"solved_spread_keep: expected None or a share of the horizon in (0, 1], "
@@ -464,13 +475,21 @@ class Scenario:
             return self.solved_start_spread
         return self.start_spread
 
-    def widens_search(self, solved: bool, success_rate: float | None) -> bool:
+    def widens_search(self, solved: bool, success_rate: float | None, predicted_cost: float | None,
+                      steps: int) -> bool:
         """Whether a learned trial starts the wider search of ``solved_start_spread`` for the trials after it: its
         policy solved at least ``solved_spread_rate`` of its evaluation rollouts (``success_rate``), or, when that
-        rate is None or the trial was not evaluated (``success_rate`` None), the trial was ``solved``."""
+        rate is None or the trial was not evaluated (``success_rate`` None), the trial was ``solved``; and, with
+        ``solved_spread_cost``, its policy's ``predicted_cost`` over its horizon of ``steps`` is at most
+        ``solved_spread_cost * steps`` (a cost not predicted, None or not finite, is not)."""
         if self.solved_spread_rate is None or success_rate is None:
-            return solved
-        return success_rate >= self.solved_spread_rate
+            widens = solved
+        else:
+            widens = success_rate >= self.solved_spread_rate
+        if not widens or self.solved_spread_cost is None:
+            return widens
+        return (predicted_cost is not None and math.isfinite(predicted_cost)
+                and predicted_cost <= self.solved_spread_cost * steps)
 
     def keeps_swing_up(self, before: float, after: float, steps: int) -> bool:
         """Whether a search from the wider start is executed (``solved_spread_keep``): it raised the predicted cost

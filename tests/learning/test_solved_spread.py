@@ -29,18 +29,38 @@ def test_a_solved_start_spread_is_a_positive_number_or_none(bad):
 
 def test_a_scenario_written_before_it_existed_reads_as_one_spread_throughout():
     old = SCENARIO.to_dict()
-    del old["solved_start_spread"], old["solved_spread_rate"], old["solved_spread_keep"]
+    del old["solved_start_spread"], old["solved_spread_rate"], old["solved_spread_cost"], old["solved_spread_keep"]
     read = Scenario.from_dict(old)
-    assert (read.solved_start_spread, read.solved_spread_rate, read.solved_spread_keep) == (None, None, None)
+    assert (read.solved_start_spread, read.solved_spread_rate, read.solved_spread_cost,
+            read.solved_spread_keep) == (None, None, None, None)
 
 
 def test_with_a_spread_rate_the_evaluated_success_decides_and_a_trial_not_evaluated_falls_back_to_solved():
     sc = SCENARIO.replace(solved_start_spread=2.0, solved_spread_rate=0.75)
-    assert not sc.widens_search(True, 0.05)  # a lucky solved trial of a policy that solves 1 of 20
-    assert sc.widens_search(False, 0.8)  # a policy that swings up from most starts, unlucky in its own trial
-    assert sc.widens_search(True, 0.75) and not sc.widens_search(True, 0.7)
-    assert sc.widens_search(True, None) and not sc.widens_search(False, None)  # not evaluated
-    assert SCENARIO.widens_search(True, 0.0) and not SCENARIO.widens_search(False, 1.0)  # None: solved decides
+    assert not sc.widens_search(True, 0.05, 5.0, 40)  # a lucky solved trial of a policy that solves 1 of 20
+    assert sc.widens_search(False, 0.8, 5.0, 40)  # a policy that swings up from most starts, unlucky in its own trial
+    assert sc.widens_search(True, 0.75, 5.0, 40) and not sc.widens_search(True, 0.7, 5.0, 40)
+    assert sc.widens_search(True, None, 5.0, 40) and not sc.widens_search(False, None, 5.0, 40)  # not evaluated
+    # None: solved decides, whatever the prediction
+    assert SCENARIO.widens_search(True, 0.0, 39.0, 40) and not SCENARIO.widens_search(False, 1.0, 1.0, 40)
+
+
+def test_with_a_spread_cost_only_a_policy_predicted_to_swing_up_starts_the_wider_search():
+    sc = SCENARIO.replace(solved_start_spread=2.0, solved_spread_cost=0.5)  # 0.5 x 25 steps = 12.5
+    assert not sc.widens_search(True, 0.25, 19.5, 25)  # cartpole-hardware seed 134, trial 4: solved by luck
+    assert sc.widens_search(True, 0.55, 5.2, 25)  # seed 82, trial 5: a swing-up, evaluated at 0.55
+    assert sc.widens_search(True, None, 12.5, 25) and not sc.widens_search(True, None, 12.75, 25)  # exact in binary
+    assert not sc.widens_search(False, None, 5.0, 25)  # and still only a solved trial
+    assert not any(sc.widens_search(True, 1.0, bad, 25) for bad in (None, float("nan"), float("inf")))
+    both = sc.replace(solved_spread_rate=0.75)  # both rules hold
+    assert both.widens_search(False, 0.8, 5.0, 25)
+    assert not both.widens_search(True, 0.7, 5.0, 25) and not both.widens_search(True, 0.8, 19.5, 25)
+
+
+@pytest.mark.parametrize("bad", [0, -0.5, 1.01, float("nan"), "0.5", True])
+def test_a_spread_cost_is_a_share_of_the_horizon_in_zero_to_one_or_none(bad):
+    with pytest.raises(ValueError, match="solved_spread_cost"):
+        SCENARIO.replace(solved_start_spread=2.0, solved_spread_cost=bad)
 
 
 @pytest.mark.parametrize("bad", [0, -0.5, 1.01, float("nan"), "0.75", True])
@@ -145,3 +165,30 @@ def test_the_hardware_cartpole_searches_again_from_s0_where_its_wider_search_dro
     hw = get_scenario("cartpole-hardware")
     assert (hw.solved_start_spread, hw.solved_spread_keep) == (2.0, 0.1)
     assert not hw.keeps_swing_up(4.92, 19.70, hw.steps) and hw.keeps_swing_up(4.87, 5.50, hw.steps)  # seeds 116, 111
+
+
+def test_with_a_spread_cost_a_solved_trial_predicted_above_it_does_not_widen_the_search(tmp_path, capsys):
+    # pendulum seed 0: trial 3, the first one solved, is predicted at 0.433 of its 40 steps, trial 4 at 0.410
+    plain = learn(SCENARIO, SETTINGS, tmp_path / "plain", log=None)
+    learned = [r for r in plain.trials if r.kind == "learned"]
+    first = next(r for r in learned if r.solved)
+    share = first.predicted_cost / SCENARIO.steps
+    low = min(r.predicted_cost for r in learned if r.index >= first.index) / SCENARIO.steps - 0.01
+    assert first.index < learned[-1].index and low < share - 0.01  # the premise: trials after it
+    wide = SCENARIO.replace(solved_start_spread=2.0)
+    held = learn(wide.replace(solved_spread_cost=low), SETTINGS, tmp_path / "held", log=sys.stdout)
+    # the wider search never starts: the run without the wider start
+    assert [r.search_spread for r in held.trials if r.kind == "learned"] == [1.0] * len(learned)
+    for a, b in zip(plain.trajectories, held.trajectories, strict=True):
+        np.testing.assert_array_equal(a.states, b.states)
+    assert f"and is predicted at most {low:g} x the horizon's steps from N(mu0, 1 S0)" in \
+        capsys.readouterr().out
+    # a share the solved trial's prediction is within: the run of the wider start alone
+    unheld = learn(wide, SETTINGS, tmp_path / "unheld", log=None)
+    let = learn(wide.replace(solved_spread_cost=share + 0.01), SETTINGS, tmp_path / "let", log=sys.stdout)
+    assert [r.search_spread for r in let.trials] == [r.search_spread for r in unheld.trials]
+    assert let.trials[first.index + 1].search_spread == 2.0
+    for a, b in zip(unheld.trajectories, let.trajectories, strict=True):
+        np.testing.assert_array_equal(a.states, b.states)
+    assert (f"search start: N(mu0, 2 S0), trial {first.index} having been solved, predicted at "
+            f"{first.predicted_cost:.2f} (at most {share + 0.01:g} x {SCENARIO.steps})") in capsys.readouterr().out
