@@ -314,6 +314,19 @@ def compete_limit_trial(records: list[TrialRecord], settings: LearnSettings, ful
     return None
 
 
+def widening_trial(scenario: Scenario, records: list[TrialRecord]) -> TrialRecord | None:
+    """The learned trial of ``records`` that started the wider search of ``scenario.solved_start_spread`` for the
+    trials after it (the first one :meth:`~pilco_casadi.learning.scenarios.Scenario.widens_search` says so of, over
+    its own horizon), or None. The rule decides nothing else, so two scenarios that differ only in it make the same
+    run up to the trial after the first one at which they disagree: finished runs say where another rule would
+    change them."""
+    for rec in records:
+        steps = rec.horizon_steps if rec.horizon_steps is not None else scenario.steps
+        if rec.kind == "learned" and scenario.widens_search(rec.solved, rec.success_rate, rec.predicted_cost, steps):
+            return rec
+    return None
+
+
 def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
@@ -639,7 +652,7 @@ class Learner:
         earlier learned trial started it (``Scenario.solved_start_spread``), and made again from the scenario's
         start where that drops the swing-up (``Scenario.solved_spread_keep``). Returns the objective and the search
         of the policy to execute, the start spread k of that objective, and the record's ``widening``."""
-        widened_by = next((r for r in self.records if r.kind == "learned" and self._widens_search(r)), None)
+        widened_by = widening_trial(self.scenario, self.records)
         spread = self.scenario.search_spread(widened_by is not None)
         if spread != self.scenario.start_spread and widened_by is not None:
             self.say(f"  search start: N(mu0, {spread:g} S0), {self._widened_by(widened_by)}")
@@ -671,11 +684,6 @@ class Learner:
         again = self._search(nominal, b, self._constraint_search(nominal))
         return nominal, _Search(again.theta, again.start, search.wall_s + again.wall_s,
                                 search.iterations + again.iterations, again.message, again.compete_gap), widening
-
-    def _widens_search(self, rec: TrialRecord) -> bool:
-        """Whether the learned trial ``rec`` started the wider search (``Scenario.widens_search``)."""
-        steps = rec.horizon_steps if rec.horizon_steps is not None else self.scenario.steps
-        return self.scenario.widens_search(rec.solved, rec.success_rate, rec.predicted_cost, steps)
 
     def _widening_rule(self) -> str:
         """What starts the wider search of ``Scenario.solved_start_spread`` in this run, in words."""
