@@ -3,9 +3,10 @@ finished learning runs (``SparseGPSettings.warm_inducing``).
 
 For each learned trial K given (whose model was FITC, after another FITC model at trial K - 1), the model of trial K
 is trained on the run's data of the trials before K four ways: from the default start (the subset training and
-the farthest-point inducing inputs) with ``max_iter`` 150, which is the run's own training (the row says whether
-it gave the run's model again, hyperparameters and inducing inputs), and with 50; and from trial K - 1's saved
-inducing inputs and hyperparameters (``prediction_{K-1}.npz``) with 150 and with 50 iterations. Each row holds
+the farthest-point inducing inputs) with the run's ``max_iter`` (150 by default; the row names it ``default``
+and ``warm_150`` whatever it is), which is the run's own training (the row says whether it gave the run's model
+again, hyperparameters and inducing inputs), and with 50; and from trial K - 1's saved inducing inputs and
+hyperparameters (``prediction_{K-1}.npz``) with the run's ``max_iter`` and with 50 iterations. Each row holds
 the training objective (the sum of the outputs' negative log marginal likelihoods with the penalty; lower is
 better), the iterations and the wall time, and the mean negative log predictive density of trial K's own
 transitions (data none of the models saw; lower is better). The rows go to ``benchmarks/results/fitc_warm.json``,
