@@ -132,7 +132,11 @@ class TrialRecord:
     ``widening``, for a trial that searched from the wider start under ``Scenario.solved_spread_keep``, holds the
     predicted costs from N(mu0, ``start_spread`` S0) on the trial's model of the policy the search started from
     (``before``) and of the one it found (``after``), and whether that search was executed (``kept``); when it was
-    not, the trial searched again from the scenario's start, and ``search_spread`` is that start's; None otherwise.
+    not, the trial searched again from the scenario's start, and ``search_spread`` is that start's. Under
+    ``Scenario.widen_swing_up``, for a trial whose search from the scenario's start found a swing-up and searched
+    again from the wider start within the trial, ``before`` is that swing-up's cost, ``after`` the wider search's
+    (both from N(mu0, ``start_spread`` S0)), ``kept`` whether the wider search's policy was executed (else the
+    swing-up was), and ``from_swing_up`` is True. None otherwise.
     """
 
     index: int
@@ -322,9 +326,20 @@ def widening_trial(scenario: Scenario, records: list[TrialRecord]) -> TrialRecor
     change them."""
     for rec in records:
         steps = rec.horizon_steps if rec.horizon_steps is not None else scenario.steps
-        if rec.kind == "learned" and scenario.widens_search(rec.solved, rec.success_rate, rec.predicted_cost, steps):
+        cost = _cost_from_start(scenario, rec)
+        if rec.kind == "learned" and scenario.widens_search(rec.solved, rec.success_rate, cost, steps):
             return rec
     return None
+
+
+def _cost_from_start(scenario: Scenario, rec: TrialRecord) -> float | None:
+    """The predicted cost of the trial's executed policy from N(mu0, ``start_spread`` S0): the record's, or, for a
+    swing-up searched again from the wider start within the trial (``Scenario.widen_swing_up``), its widening's
+    ``after``."""
+    if (rec.widening or {}).get("from_swing_up") and rec.search_spread != scenario.start_spread:
+        after = rec.widening["after"] if rec.widening is not None else None
+        return None if after is None else float(after)
+    return rec.predicted_cost
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -549,6 +564,8 @@ class Learner:
                  + (f"; from N(mu0, {sc.solved_start_spread:g} S0) once {self._widening_rule()}"
                     + (f" (searched again from N(mu0, {sc.start_spread:g} S0) where that drops the swing-up by more "
                        f"than {sc.solved_spread_keep:g} of the horizon)" if sc.solved_spread_keep is not None else "")
+                    + ("; a swing-up found from the start before that is searched again from there within its trial"
+                       if sc.widen_swing_up else "")
                     if sc.solved_start_spread is not None and self.settings.controller == "policy" else "")
                  + (f"; the horizon grows from {sc.horizon_start_s:g} s" if sc.horizon_start_s is not None
                     and self.settings.controller == "policy" else ""))
@@ -650,14 +667,18 @@ class Learner:
                        b: float) -> tuple[ValueProblem, _Search, float, dict[str, Any] | None]:
         """The policy search of a learned trial on the model ``gp`` over ``steps``: from the wider start once an
         earlier learned trial started it (``Scenario.solved_start_spread``), and made again from the scenario's
-        start where that drops the swing-up (``Scenario.solved_spread_keep``). Returns the objective and the search
-        of the policy to execute, the start spread k of that objective, and the record's ``widening``."""
+        start where that drops the swing-up (``Scenario.solved_spread_keep``); before that, a swing-up found from the
+        scenario's start is searched again from the wider one (``Scenario.widen_swing_up``). Returns the objective
+        and the search of the policy to execute, the start spread k of that objective, and the record's
+        ``widening``."""
         widened_by = widening_trial(self.scenario, self.records)
         spread = self.scenario.search_spread(widened_by is not None)
         if spread != self.scenario.start_spread and widened_by is not None:
             self.say(f"  search start: N(mu0, {spread:g} S0), {self._widened_by(widened_by)}")
         problem = value_problem(self.scenario, gp, self.settings.compile, steps, spread)
         search = self._search(problem, b, self._constraint_search(problem))
+        if widened_by is None and self.scenario.widen_swing_up:
+            return self._widen_swing_up(gp, problem, search, b)
         if spread == self.scenario.start_spread or self.scenario.solved_spread_keep is None:
             return problem, search, spread, None
         problem, search, widening = self._keep_swing_up(gp, problem, spread, search, b)
@@ -685,6 +706,43 @@ class Learner:
         return nominal, _Search(again.theta, again.start, search.wall_s + again.wall_s,
                                 search.iterations + again.iterations, again.message, again.compete_gap), widening
 
+    def _widen_swing_up(self, gp: Any, problem: ValueProblem, search: _Search,
+                        b: float) -> tuple[ValueProblem, _Search, float, dict[str, Any] | None]:
+        """With ``Scenario.widen_swing_up``, after the policy search from the scenario's start (``problem``): when its
+        policy is a swing-up (:meth:`~pilco_casadi.learning.scenarios.Scenario.swings_up`), one more search from the
+        wider start of ``solved_start_spread``, starting from that policy, executed unless it drops the swing-up
+        (:meth:`~pilco_casadi.learning.scenarios.Scenario.keeps_swing_up`, both judged from the scenario's start).
+        Returns what :meth:`_search_policy` does; the record's ``widening`` has ``"from_swing_up": True``."""
+        sc, steps = self.scenario, problem.structure.T
+        before = problem.predict(search.theta)["J"]
+        if not sc.swings_up(before, steps):
+            return problem, search, sc.start_spread, None
+        assert sc.solved_start_spread is not None  # widen_swing_up needs it
+        wide = value_problem(sc, gp, self.settings.compile, steps, sc.solved_start_spread)
+        self.say(f"  the search found a swing-up, predicted at {before:.2f} from N(mu0, {sc.start_spread:g} S0) (at "
+                 f"most {sc.solved_spread_cost:g} x {steps}); it is searched again from N(mu0, "
+                 f"{sc.solved_start_spread:g} S0), starting there")
+        try:
+            res = minimise(lambda th: wide.objective(th, b), search.theta, self.settings.search,
+                           constraints=self._constraint_search(wide))
+        except NonFiniteObjectiveError as exc:
+            self.say(f"  the search from N(mu0, {sc.solved_start_spread:g} S0) cannot start at the swing-up ({exc}); "
+                     f"the swing-up is executed")
+            return problem, search, sc.start_spread, None
+        after = problem.predict(res.theta)["J"]
+        widening: dict[str, Any] = {"before": _finite_or_none(before), "after": _finite_or_none(after),
+                                    "kept": sc.keeps_swing_up(before, after, steps), "from_swing_up": True}
+        wall, iterations = search.wall_s + res.wall_s, search.iterations + res.n_iter
+        self.say(f"  policy search from N(mu0, {sc.solved_start_spread:g} S0): J {res.initial_value:.3f} -> "
+                 f"{res.value:.3f} in {res.n_iter} iterations ({res.wall_s:.1f} s); from N(mu0, {sc.start_spread:g} "
+                 f"S0) its policy is predicted at {after:.2f}: "
+                 + ("executed" if widening["kept"] else "it dropped the swing-up, which is executed instead"))
+        if not widening["kept"]:
+            return problem, dataclasses.replace(search, wall_s=wall, iterations=iterations), sc.start_spread, widening
+        message = f"{search.message}; then from N(mu0, {sc.solved_start_spread:g} S0): {res.message}"
+        return wide, _Search(res.theta, search.start, wall, iterations, message, search.compete_gap), \
+            sc.solved_start_spread, widening
+
     def _widening_rule(self) -> str:
         """What starts the wider search of ``Scenario.solved_start_spread`` in this run, in words."""
         sc = self.scenario
@@ -711,9 +769,10 @@ class Learner:
                    f"(at least {rate:g})")
         else:
             why = f"trial {rec.index} having been solved"
-        if sc.solved_spread_cost is not None and rec.predicted_cost is not None:
+        cost = _cost_from_start(sc, rec)
+        if sc.solved_spread_cost is not None and cost is not None:
             steps = rec.horizon_steps if rec.horizon_steps is not None else sc.steps
-            why += f", predicted at {rec.predicted_cost:.2f} (at most {sc.solved_spread_cost:g} x {steps})"
+            why += f", predicted at {cost:.2f} (at most {sc.solved_spread_cost:g} x {steps})"
         return why
 
     def _evaluate(self, rec: TrialRecord) -> None:

@@ -270,6 +270,10 @@ def widening_costs(out_dir: str | Path, trial: int) -> WideningCosts:
     if model.theta_before is None:
         raise InvalidArgumentError(f"trial: expected a learned trial after the first one of {out_dir} (whose search "
                                    f"started from the policy of a learned trial), got {trial!r}")
+    if (ck.records[model.trial].get("widening") or {}).get("from_swing_up"):
+        raise InvalidArgumentError(f"trial: trial {trial} of {out_dir} searched from the wider start from its own "
+                                   f"swing-up (Scenario.widen_swing_up), not from the policy before it; its record's "
+                                   f"widening holds the costs")
     if (ck.records[model.trial].get("widening") or {}).get("kept") is False:
         raise InvalidArgumentError(f"trial: trial {trial} of {out_dir} searched again from the scenario's start; the "
                                    f"policy of its wider search is not saved (its record's widening holds the costs)")

@@ -26,8 +26,8 @@ Example TOML file (a pendulum FMU of one's own)::
 
 Further optional keys: ``policy = "linear"`` (default ``"rbf"``), ``centres``, ``random_trials``, ``trials``,
 ``b0``, ``start_spread``, ``solved_start_spread``, ``solved_spread_rate``, ``solved_spread_cost``,
-``solved_spread_keep``, ``horizon_start_s``, ``horizon_step_s``, ``horizon_end_cost``, ``horizon_patience``,
-``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s``
+``solved_spread_keep``, ``widen_swing_up``, ``horizon_start_s``, ``horizon_step_s``, ``horizon_end_cost``,
+``horizon_patience``, ``noise_std``, ``parameters``, ``state_parameters``, ``solved_cost``, ``solved_window_s``
 (the fields of :class:`Scenario`), and chance constraints on states as ``[[constraints]]``
 tables (format in :mod:`pilco_casadi.learning.constraints`)::
 
@@ -296,6 +296,13 @@ class Scenario:
         ``start_spread`` S0); :meth:`widens_search`). A lucky solved trial of a policy that does not swing up is
         predicted near doing nothing (``cartpole-hardware``: 18.3-20.0 of 25), a swing-up far below (4.5-6.7): a
         wider search from the first has no swing-up to widen, and stays near 20 for trials
+    widen_swing_up : False (the default), or True with ``solved_start_spread`` and ``solved_spread_cost``: a learned
+        trial before the wider search has started, whose search from N(mu0, ``start_spread`` S0) found a policy
+        predicted at most ``solved_spread_cost`` times its horizon's steps (a swing-up), searches again from N(mu0,
+        ``solved_start_spread`` S0), starting from that policy, and executes what it finds unless that drops the
+        swing-up (``solved_spread_keep``; :meth:`keeps_swing_up`). Without it the first swing-up is executed as
+        found from S0, and a run often stops at it: over ``cartpole-hardware`` seeds 80-149, the first robust
+        policies found from 2 S0 reached 0.95 held out in 34 of 34 runs, those found from S0 in 20 of 48
     solved_spread_keep : None (the default: the wider search's policy is executed as it is found), or q in (0, 1]:
         in a trial that searches from the wider start, the searched policy's predicted cost from N(mu0,
         ``start_spread`` S0) may rise above that of the policy the search started from (both on the trial's model)
@@ -358,6 +365,7 @@ class Scenario:
     solved_spread_rate: float | None = None
     solved_spread_cost: float | None = None
     solved_spread_keep: float | None = None
+    widen_swing_up: bool = False
     horizon_start_s: float | None = None
     horizon_step_s: float = 0.5
     horizon_end_cost: float = 0.5
@@ -420,6 +428,13 @@ class Scenario:
                 raise InvalidArgumentError(f"solved_spread_keep: expected None or a share of the horizon in (0, 1], "
                                            f"such as 0.1, got {self.solved_spread_keep!r}")
             self.solved_spread_keep = float(self.solved_spread_keep)
+        if not isinstance(self.widen_swing_up, bool):
+            raise InvalidArgumentError(f"widen_swing_up: expected true or false, got {self.widen_swing_up!r}")
+        if self.widen_swing_up and (self.solved_start_spread is None or self.solved_spread_cost is None):
+            raise InvalidArgumentError("widen_swing_up: needs solved_start_spread (the wider start) and "
+                                       "solved_spread_cost (what counts as a swing-up); got "
+                                       f"solved_start_spread = {self.solved_start_spread!r}, solved_spread_cost = "
+                                       f"{self.solved_spread_cost!r}")
         if self.horizon_start_s is not None:
             self.horizon_start_s = as_positive_float("horizon_start_s", self.horizon_start_s)
         self.horizon_step_s = as_positive_float("horizon_step_s", self.horizon_step_s)
@@ -486,8 +501,14 @@ class Scenario:
             widens = solved
         else:
             widens = success_rate >= self.solved_spread_rate
-        if not widens or self.solved_spread_cost is None:
-            return widens
+        return widens and self.swings_up(predicted_cost, steps)
+
+    def swings_up(self, predicted_cost: float | None, steps: int) -> bool:
+        """Whether a policy predicted at ``predicted_cost`` (from N(mu0, ``start_spread`` S0), over ``steps``) is a
+        swing-up for ``solved_spread_cost``: at most ``solved_spread_cost * steps``, finite; always True without
+        it."""
+        if self.solved_spread_cost is None:
+            return True
         return (predicted_cost is not None and math.isfinite(predicted_cost)
                 and predicted_cost <= self.solved_spread_cost * steps)
 
