@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from pilco_casadi.learning import LearnSettings, learn, trial_model, widening_costs
+from pilco_casadi.learning.objective import value_problem
 from pilco_casadi.learning.scenarios import Scenario, get_scenario
-from pilco_casadi.learning.search import PolicySearchSettings
+from pilco_casadi.learning.search import PolicySearchSettings, minimise
 from pilco_casadi.learning.settings import EvaluationSettings
 
 # pendulum seed 0, four learned trials: trial 3 is the first one solved (one BLAS thread), so trial 4 searches wider
@@ -29,10 +30,12 @@ def test_a_solved_start_spread_is_a_positive_number_or_none(bad):
 
 def test_a_scenario_written_before_it_existed_reads_as_one_spread_throughout():
     old = SCENARIO.to_dict()
-    del old["solved_start_spread"], old["solved_spread_rate"], old["solved_spread_cost"], old["solved_spread_keep"]
+    for key in ("solved_start_spread", "solved_spread_rate", "solved_spread_cost", "solved_spread_keep",
+                "widen_swing_up"):
+        del old[key]
     read = Scenario.from_dict(old)
     assert (read.solved_start_spread, read.solved_spread_rate, read.solved_spread_cost,
-            read.solved_spread_keep) == (None, None, None, None)
+            read.solved_spread_keep, read.widen_swing_up) == (None, None, None, None, False)
 
 
 def test_with_a_spread_rate_the_evaluated_success_decides_and_a_trial_not_evaluated_falls_back_to_solved():
@@ -192,3 +195,61 @@ def test_with_a_spread_cost_a_solved_trial_predicted_above_it_does_not_widen_the
         np.testing.assert_array_equal(a.states, b.states)
     assert (f"search start: N(mu0, 2 S0), trial {first.index} having been solved, predicted at "
             f"{first.predicted_cost:.2f} (at most {share + 0.01:g} x {SCENARIO.steps})") in capsys.readouterr().out
+
+
+def test_widening_a_swing_up_needs_the_wider_start_and_the_cost_that_names_a_swing_up():
+    with pytest.raises(ValueError, match="widen_swing_up: needs solved_start_spread"):
+        SCENARIO.replace(solved_spread_cost=0.5, widen_swing_up=True)
+    with pytest.raises(ValueError, match="widen_swing_up: needs"):
+        SCENARIO.replace(solved_start_spread=2.0, widen_swing_up=True)
+    with pytest.raises(ValueError, match="widen_swing_up: expected true or false"):
+        SCENARIO.replace(solved_start_spread=2.0, solved_spread_cost=0.5, widen_swing_up=1)
+    sc = SCENARIO.replace(solved_start_spread=2.0, solved_spread_cost=0.5, widen_swing_up=True)
+    assert sc.swings_up(12.5, 25) and not sc.swings_up(12.75, 25) and not sc.swings_up(None, 25)
+    assert SCENARIO.swings_up(39.0, 40)  # without a cost, any policy counts
+
+
+# pendulum seed 0: trial 3's search from S0 is the first predicted at most 0.45 of the 40 steps (17.33)
+WIDEN = SCENARIO.replace(solved_start_spread=2.0, solved_spread_cost=0.45, solved_spread_keep=0.1)
+
+
+def test_a_swing_up_found_from_the_start_is_searched_again_from_the_wider_start_in_its_trial(tmp_path, capsys):
+    plain = learn(WIDEN, SETTINGS, tmp_path / "plain", log=None)  # the wider start only after a solved trial
+    run = learn(WIDEN.replace(widen_swing_up=True), SETTINGS, tmp_path / "widen", log=sys.stdout)
+    k = next(r.index for r in plain.trials if r.kind == "learned" and r.predicted_cost <= 0.45 * SCENARIO.steps)
+    assert k < len(plain.trials) - 1 and plain.trials[k].search_spread == 1.0  # the premise
+    for a, b in zip(plain.trajectories[:k], run.trajectories[:k], strict=True):  # the same run up to that trial
+        np.testing.assert_array_equal(a.states, b.states)
+    rec = run.trials[k]
+    assert rec.widening["from_swing_up"] and rec.widening["kept"] and rec.search_spread == 2.0
+    assert rec.widening["before"] == plain.trials[k].predicted_cost  # the search from S0 is the plain run's
+    # the executed policy is the search from 2 S0 started at that swing-up, on the trial's model
+    model = trial_model(tmp_path / "widen", k)
+    np.testing.assert_array_equal(np.array(model.problem.fixed["S0"]), 2.0 * SCENARIO.S0)
+    swing_up = trial_model(tmp_path / "plain", k).theta
+    wide = value_problem(WIDEN, model.gp, SETTINGS.compile, SCENARIO.steps, 2.0)
+    expected = minimise(lambda th: wide.objective(th, 0.0), swing_up, SETTINGS.search)
+    np.testing.assert_array_equal(model.theta, expected.theta)
+    assert rec.predicted_cost == pytest.approx(wide.predict(model.theta)["J"], rel=1e-12)
+    nominal = value_problem(WIDEN, model.gp, SETTINGS.compile, SCENARIO.steps, 1.0)
+    assert rec.widening["after"] == pytest.approx(nominal.predict(model.theta)["J"], rel=1e-12)
+    out = capsys.readouterr().out
+    assert (f"the search found a swing-up, predicted at {rec.widening['before']:.2f} from N(mu0, 1 S0) (at most "
+            f"0.45 x {SCENARIO.steps}); it is searched again from N(mu0, 2 S0), starting there") in out
+    # trial 3 is solved: the wider search goes on, judged by the executed policy's cost from S0 (not from 2 S0)
+    assert rec.solved and run.trials[k + 1].search_spread == 2.0
+    assert f"trial {k} having been solved, predicted at {rec.widening['after']:.2f}" in out
+    with pytest.raises(ValueError, match="from its own swing-up"):
+        widening_costs(tmp_path / "widen", k)
+
+
+def test_a_wider_search_that_drops_the_swing_up_in_its_trial_executes_the_swing_up(tmp_path, monkeypatch):
+    plain = learn(WIDEN, SETTINGS, tmp_path / "plain", log=None)
+    monkeypatch.setattr(Scenario, "keeps_swing_up", lambda self, before, after, steps: False)
+    run = learn(WIDEN.replace(widen_swing_up=True), SETTINGS, tmp_path / "dropped", log=None)
+    k = next(r.index for r in run.trials if r.widening is not None)
+    assert run.trials[k].widening["from_swing_up"] and not run.trials[k].widening["kept"]
+    # the trial executes the swing-up from S0: the plain run's trial, with both searches counted
+    np.testing.assert_array_equal(run.trajectories[k].states, plain.trajectories[k].states)
+    assert (run.trials[k].search_spread, run.trials[k].predicted_cost) == (1.0, plain.trials[k].predicted_cost)
+    assert run.trials[k].search_iterations > plain.trials[k].search_iterations
