@@ -243,12 +243,14 @@ def test_a_run_of_a_built_in_scenario_made_before_it_changed_is_resumed_alone_an
     out = tmp_path / "old"
     assert main(["learn", "cartpole-hardware", "--trials", "0", "--out", str(out)]) == 0
     ck = json.loads((out / "checkpoint.json").read_text())
-    del ck["scenario"]["solved_start_spread"]  # as a run made before the scenario searched wider once solved
+    # as a run made before the scenario's wider search waited for a swing-up
+    del ck["scenario"]["solved_spread_cost"], ck["scenario"]["widen_swing_up"]
     (out / "checkpoint.json").write_text(json.dumps(ck))
     (out / "manifest.json").unlink()  # a folder of hand-edited files is read unverified
     assert main(["learn", "cartpole-hardware", "--trials", "0", "--resume", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "scenario.solved_start_spread: saved None, now 2.0. The built-in cartpole-hardware differs from the run's " \
+    assert "scenario.solved_spread_cost: saved None, now 0.5; scenario.widen_swing_up: saved False, now True. The " \
+           "built-in cartpole-hardware differs from the run's " \
            f"scenario, made before it changed: --resume {out} alone continues the run" in err
     # another scenario, or an option that changes the scenario, is the user's difference: no such hint
     assert main(["learn", "cartpole-hardware", "--trials", "0", "--centres", "30", "--resume", str(out)]) == 2

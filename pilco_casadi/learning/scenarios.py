@@ -737,6 +737,15 @@ def _cartpole_hardware() -> Scenario:
     of seeds 80-129 that changes 4 (``benchmarks/spread_keep.py``): seed 116, not robust without it, is robust
     after 40 s; seeds 106 and 109 reach 20 of 20 a trial and two trials sooner; seed 120 (unseen) 5 s sooner. The
     other 46 runs are the same (the README's figures).
+
+    The wider search waits for a policy predicted to swing up (``solved_spread_cost = 0.5``: at most 12.5 of the 25
+    steps from S0), and the first such policy is searched again from 2 S0 within its trial (``widen_swing_up``).
+    The trials that started the wider search fall into two groups: swing-ups predicted at 4.5-6.7, and policies
+    solved by luck, predicted at 18.3-20.0 (17 of 60 runs of seeds 80-139), whose searches from 2 S0 then stayed
+    near 20 for up to 11 trials. And the first robust policies found from 2 S0 reached 0.95 held out in 34 of 34
+    runs, those found from S0 in 20 of 48 (seeds 80-149). Both rules were chosen on those seeds. On the unseen
+    seeds 150-159 they gave 9 of 10 robust runs after a median of 17.5 s, 8 of the 9 at least 0.95 held out,
+    against 9 of 10 after 20 s, 6 of 9 at 0.95 (the README's figures).
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
@@ -745,7 +754,8 @@ def _cartpole_hardware() -> Scenario:
         dt=0.1, duration_s=2.5, mu0=np.zeros(4), S0=np.full(4, 0.1**2), u_max=np.array([10.0]),
         cost_target=target, cost_W=W, parameters=dict(HARDWARE_CARTPOLE),
         gp_inputs=[0, 1, 3, 4, 5], policy_inputs=[0, 1, 3, 4, 5], random_trials=2, trials=15, centres=50,
-        solved_start_spread=2.0, solved_spread_keep=0.1, learn_defaults={"starts.n": 2},
+        solved_start_spread=2.0, solved_spread_cost=0.5, solved_spread_keep=0.1, widen_swing_up=True,
+        learn_defaults={"starts.n": 2},
     )
 
 

@@ -167,6 +167,9 @@ def test_a_wider_search_that_drops_the_swing_up_is_made_again_from_the_start(tmp
 def test_the_hardware_cartpole_searches_again_from_s0_where_its_wider_search_drops_the_swing_up():
     hw = get_scenario("cartpole-hardware")
     assert (hw.solved_start_spread, hw.solved_spread_keep) == (2.0, 0.1)
+    # the wider search waits for a swing-up, and the first one is searched again from 2 S0 within its trial
+    assert (hw.solved_spread_cost, hw.widen_swing_up) == (0.5, True)
+    assert not hw.widens_search(True, 0.25, 19.5, hw.steps) and hw.swings_up(6.7, hw.steps)  # seeds 134, 139
     assert not hw.keeps_swing_up(4.92, 19.70, hw.steps) and hw.keeps_swing_up(4.87, 5.50, hw.steps)  # seeds 116, 111
 
 
