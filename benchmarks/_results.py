@@ -1,5 +1,5 @@
 """Shared by the benchmark scripts: merge one entry into a JSON results file, atomically; the options of a replay
-on finished run folders."""
+on finished run folders, and the line that sums one up."""
 
 from __future__ import annotations
 
@@ -31,3 +31,10 @@ def replay_parser(doc: str, example_key: str) -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", type=Path, help="run folders (with checkpoint.json)")
     p.add_argument("--key", required=True, help=f"names the runs replayed in the results file, such as {example_key}")
     return p
+
+
+def changed_runs(rows: list[dict], setting: str) -> str:
+    """The summary line of a replay: how many of its ``rows`` (one per run folder, ``changes_at`` None where the run
+    is the same) the replayed ``setting`` (such as ``"solved_spread_cost = 0.5"``) changes, and which."""
+    changed = [r["run"] for r in rows if r["changes_at"] is not None]
+    return f"{len(changed)} of {len(rows)} runs change with {setting}" + (f": {', '.join(changed)}" if changed else "")

@@ -24,7 +24,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from _results import merge_entry, replay_parser  # benchmarks/_results.py, beside this script
+from _results import changed_runs, merge_entry, replay_parser  # benchmarks/_results.py, beside this
 
 from pilco_casadi.learning.checkpoint import read_checkpoint
 from pilco_casadi.learning.learner import TrialRecord, compete_limit_trial
@@ -60,9 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         at = "unchanged" if row["changes_at"] is None else f"changes at trial {row['changes_at']}"
         print(f"{row['run']}: {at} of {row['trials']}; margins {row['compete_gaps']}")
-    changed = [r["run"] for r in rows if r["changes_at"] is not None]
-    print(f"{len(changed)} of {len(rows)} runs change with compete_limit = {args.limit}, compete_close = {args.close:g}"
-          + (f": {', '.join(changed)}" if changed else ""))
+    print(changed_runs(rows, f"compete_limit = {args.limit}, compete_close = {args.close:g}"))
     merge_entry(RESULTS / "compete_limit.json", f"{args.key}-limit{args.limit}-close{args.close:g}", rows)
     return 0
 

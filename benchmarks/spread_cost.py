@@ -24,7 +24,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from _results import merge_entry, replay_parser  # benchmarks/_results.py, beside this script
+from _results import changed_runs, merge_entry, replay_parser  # benchmarks/_results.py, beside this
 
 from pilco_casadi.learning import read_run
 from pilco_casadi.learning.learner import TrialRecord, widening_trial
@@ -70,9 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{row['run']}: {at} of {row['trials']}; searched wider after trial {row['widened_at']} ({share} of "
               f"the horizon, evaluated {row['success_rate']}), " + ("which the rule does too" if row["rule_widens"]
                                                                    else "which the rule does not"))
-    changed = [r["run"] for r in rows if r["changes_at"] is not None]
-    print(f"{len(changed)} of {len(rows)} runs change with solved_spread_cost = {args.cost:g}"
-          + (f": {', '.join(changed)}" if changed else ""))
+    print(changed_runs(rows, f"solved_spread_cost = {args.cost:g}"))
     merge_entry(RESULTS / "spread_cost.json", f"{args.key}-cost{args.cost:g}", rows)
     return 0
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from _results import merge_entry, replay_parser  # benchmarks/_results.py, beside this script
+from _results import changed_runs, merge_entry, replay_parser  # benchmarks/_results.py, beside this
 
 from pilco_casadi.learning import read_run, widening_costs
 
@@ -60,14 +60,12 @@ def main(argv: list[str] | None = None) -> int:
         at = "unchanged" if row["changes_at"] is None else f"changes at trial {row['changes_at']}"
         rises = ", ".join(f"{w['trial']}: {w['before']:.2f} -> {w['after']:.2f}" for w in row["widened"])
         print(f"{row['run']}: {at} of {row['trials']}" + (f"; from the start, {rises}" if rises else ""))
-    changed = [r["run"] for r in rows if r["changes_at"] is not None]
     rises = sorted(w["rise_share"] for r in rows for w in r["widened"] if w["kept"])
     retrained = sum(not w["exact"] for r in rows for w in r["widened"])
     if retrained:  # TrialModel.exact: a sparse model of a run that did not save its inducing inputs
         print(f"{retrained} trial model(s) trained again from their hyperparameters: their costs are close to the "
               f"runs', not equal")
-    print(f"{len(changed)} of {len(rows)} runs change with solved_spread_keep = {args.keep:g}"
-          + (f": {', '.join(changed)}" if changed else "")
+    print(changed_runs(rows, f"solved_spread_keep = {args.keep:g}")
           + (f"; the searches kept rose by at most {rises[-1]:.3f} of the horizon" if rises else ""))
     merge_entry(RESULTS / "spread_keep.json", f"{args.key}-keep{args.keep:g}", rows)
     return 0

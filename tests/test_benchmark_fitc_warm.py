@@ -2,10 +2,8 @@
 beside the warm start and the shorter trainings."""
 
 import dataclasses
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
 
@@ -14,8 +12,8 @@ from pilco_casadi.gp.selection import DynamicsModelSettings
 from pilco_casadi.learning import LearnSettings, learn
 from pilco_casadi.learning.scenarios import get_scenario
 from pilco_casadi.learning.search import PolicySearchSettings
+from tests.benchmark_scripts import load_benchmark
 
-_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
 # the pendulum's 40 steps per trial exceed 30 points, so every learned trial's model is FITC (10 inducing inputs)
 SCENARIO = get_scenario("pendulum").replace(centres=10)
 MODEL = DynamicsModelSettings(max_full_points=30, sparse=fitc.SparseGPSettings(n_inducing=10, n_hyper=30, max_iter=20))
@@ -24,12 +22,7 @@ SETTINGS = LearnSettings(seed=0, trials=3, model=MODEL, search=PolicySearchSetti
 
 @pytest.fixture()
 def bench(monkeypatch, tmp_path):
-    monkeypatch.syspath_prepend(str(_DIR))
-    spec = importlib.util.spec_from_file_location("fitc_warm_benchmark", _DIR / "fitc_warm.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    monkeypatch.setattr(module, "RESULTS", tmp_path / "results")
-    return module
+    return load_benchmark("fitc_warm", monkeypatch, tmp_path / "results")
 
 
 def test_the_default_start_trains_the_runs_own_fitc_models_again_bit_for_bit(bench, tmp_path):

@@ -1,16 +1,14 @@
 """What benchmarks/spread_cost.py says of finished runs: where ``Scenario.solved_spread_cost`` would change them."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from pilco_casadi.learning import LearnSettings, learn
 from pilco_casadi.learning.scenarios import get_scenario
 from pilco_casadi.learning.search import PolicySearchSettings
+from tests.benchmark_scripts import load_benchmark
 
-_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
 # pendulum seed 0, four learned trials: trial 3, the first one solved, is predicted at 0.433 of its 40 steps and
 # starts the wider search (tests/learning/test_solved_spread.py)
 SCENARIO = get_scenario("pendulum").replace(centres=10, solved_start_spread=2.0)
@@ -19,12 +17,7 @@ SETTINGS = LearnSettings(seed=0, trials=4, search=PolicySearchSettings(max_iter=
 
 @pytest.fixture()
 def bench(monkeypatch, tmp_path):
-    monkeypatch.syspath_prepend(str(_DIR))
-    spec = importlib.util.spec_from_file_location("spread_cost_benchmark", _DIR / "spread_cost.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    monkeypatch.setattr(module, "RESULTS", tmp_path / "results")
-    return module
+    return load_benchmark("spread_cost", monkeypatch, tmp_path / "results")
 
 
 def test_the_replay_names_the_trial_after_a_widening_the_rule_does_not_make(bench, tmp_path, capsys):

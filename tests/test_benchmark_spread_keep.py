@@ -1,16 +1,14 @@
 """What benchmarks/spread_keep.py says of finished runs: where ``Scenario.solved_spread_keep`` would change them."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from pilco_casadi.learning import LearnSettings, learn, widening_costs
 from pilco_casadi.learning.scenarios import get_scenario
 from pilco_casadi.learning.search import PolicySearchSettings
+from tests.benchmark_scripts import load_benchmark
 
-_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
 # pendulum seed 0, four learned trials, trial 3 the first one solved: from N(mu0, 10 S0) trial 4's search ends at a
 # policy predicted from S0 at 0.21 of the 40 steps (SCENARIO.steps) above trial 3's
 # (tests/learning/test_solved_spread.py)
@@ -20,12 +18,7 @@ SETTINGS = LearnSettings(seed=0, trials=4, search=PolicySearchSettings(max_iter=
 
 @pytest.fixture()
 def bench(monkeypatch, tmp_path):
-    monkeypatch.syspath_prepend(str(_DIR))
-    spec = importlib.util.spec_from_file_location("spread_keep_benchmark", _DIR / "spread_keep.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    monkeypatch.setattr(module, "RESULTS", tmp_path / "results")
-    return module
+    return load_benchmark("spread_keep", monkeypatch, tmp_path / "results")
 
 
 def test_the_replay_names_the_first_trial_the_setting_searches_again_and_writes_its_rows(bench, tmp_path, capsys):
