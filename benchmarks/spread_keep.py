@@ -36,6 +36,10 @@ def replay(folder: Path, keep: float) -> dict:
     ck, scenario, _ = read_run(folder)
     if scenario.solved_spread_keep is not None:
         raise SystemExit(f"{folder}: the run was made with solved_spread_keep already; replay runs made without it")
+    if scenario.widen_swing_up:
+        raise SystemExit(f"{folder}: the run widened its swing-ups within their trials (widen_swing_up), whose "
+                         f"searches the keep rule judges against the swing-up, not the policy before it; replay runs "
+                         f"without it")
     judged = scenario.replace(solved_spread_keep=keep)
     widened = []
     for r in ck.records:

@@ -1,5 +1,5 @@
 """What benchmarks/fitc_warm.py measures on a finished run: the run's own FITC training made again, bit for bit,
-beside the warm start and the shorter trainings."""
+beside the warm start and the trainings capped at 50 iterations."""
 
 import dataclasses
 import json
@@ -35,7 +35,8 @@ def test_the_default_start_trains_the_runs_own_fitc_models_again_bit_for_bit(ben
         assert row["default_is_the_runs"] is True  # the learner's training, hyperparameters and inducing inputs
         for way in ("default", "default_50", "warm_150", "warm_50"):
             assert math.isfinite(row[way]["objective"]) and math.isfinite(row[way]["held_out_nlpd"])
-            assert 0 < row[way]["iterations"] <= (50 if way.endswith("50") else 150)
+            cap = {"default": MODEL.sparse.max_iter, "warm_150": MODEL.sparse.max_iter}.get(way, 50)  # the run's: 20
+            assert 0 < row[way]["iterations"] <= cap
 
 
 def test_a_run_trained_with_another_setting_is_not_its_default_training(bench, tmp_path):

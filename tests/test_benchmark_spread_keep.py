@@ -45,6 +45,10 @@ def test_a_run_made_with_the_setting_or_a_bad_share_is_refused(bench, tmp_path):
     learn(SCENARIO.replace(solved_spread_keep=0.5), one, folder, log=None)
     with pytest.raises(SystemExit, match="made with solved_spread_keep already"):
         bench.main([str(folder), "--keep", "0.1", "--key", "k"])
+    widened = tmp_path / "runs" / "widened"
+    learn(SCENARIO.replace(solved_spread_cost=0.5, widen_swing_up=True), one, widened, log=None)
+    with pytest.raises(SystemExit, match="widened its swing-ups within their trials"):
+        bench.main([str(widened), "--keep", "0.1", "--key", "k"])
     plain = tmp_path / "runs" / "plain"
     learn(SCENARIO, one, plain, log=None)
     with pytest.raises(ValueError, match="solved_spread_keep"):

@@ -321,9 +321,10 @@ def compete_limit_trial(records: list[TrialRecord], settings: LearnSettings, ful
 def widening_trial(scenario: Scenario, records: list[TrialRecord]) -> TrialRecord | None:
     """The learned trial of ``records`` that started the wider search of ``scenario.solved_start_spread`` for the
     trials after it (the first one :meth:`~pilco_casadi.learning.scenarios.Scenario.widens_search` says so of, over
-    its own horizon), or None. The rule decides nothing else, so two scenarios that differ only in it make the same
-    run up to the trial after the first one at which they disagree: finished runs say where another rule would
-    change them."""
+    its own horizon), or None. Without ``Scenario.widen_swing_up`` the rule (``solved_spread_rate``,
+    ``solved_spread_cost``) decides nothing else, so two such scenarios that differ only in it make the same run up
+    to the trial after the first one at which they disagree: finished runs say where another rule would change
+    them. With ``widen_swing_up``, ``solved_spread_cost`` also decides which trials widen their own swing-up."""
     for rec in records:
         steps = rec.horizon_steps if rec.horizon_steps is not None else scenario.steps
         cost = _cost_from_start(scenario, rec)
@@ -564,8 +565,8 @@ class Learner:
                  + (f"; from N(mu0, {sc.solved_start_spread:g} S0) once {self._widening_rule()}"
                     + (f" (searched again from N(mu0, {sc.start_spread:g} S0) where that drops the swing-up by more "
                        f"than {sc.solved_spread_keep:g} of the horizon)" if sc.solved_spread_keep is not None else "")
-                    + ("; a swing-up found from the start before that is searched again from there within its trial"
-                       if sc.widen_swing_up else "")
+                    + (f"; before that, a swing-up found from N(mu0, {sc.start_spread:g} S0) is searched again from "
+                       f"N(mu0, {sc.solved_start_spread:g} S0) within its trial" if sc.widen_swing_up else "")
                     if sc.solved_start_spread is not None and self.settings.controller == "policy" else "")
                  + (f"; the horizon grows from {sc.horizon_start_s:g} s" if sc.horizon_start_s is not None
                     and self.settings.controller == "policy" else ""))

@@ -262,8 +262,9 @@ def widening_costs(out_dir: str | Path, trial: int) -> WideningCosts:
     Raises
     ------
     ValueError, IntegrityError
-        As :func:`trial_model`; ValueError too for the first learned trial, and for a trial whose wider search
-        was made again.
+        As :func:`trial_model`; ValueError too for the first learned trial, for a trial whose wider search
+        was made again, and for a trial that searched from the wider start from its own swing-up
+        (``Scenario.widen_swing_up``).
     """
     ck, scenario, settings = read_run(out_dir)
     model = trial_model(out_dir, trial)

@@ -294,7 +294,7 @@ class Scenario:
         trial starts the wider search of ``solved_start_spread`` only when, besides the rule above, its policy is
         predicted at a cost of at most c times its horizon's steps (its search's objective, from N(mu0,
         ``start_spread`` S0); :meth:`widens_search`). A lucky solved trial of a policy that does not swing up is
-        predicted near doing nothing (``cartpole-hardware``: 18.3-20.0 of 25), a swing-up far below (4.5-6.7): a
+        predicted near doing nothing (``cartpole-hardware``: 18.3-20.0 of 25), a swing-up far below (4.5-11.6): a
         wider search from the first has no swing-up to widen, and stays near 20 for trials
     widen_swing_up : False (the default), or True with ``solved_start_spread`` and ``solved_spread_cost``: a learned
         trial before the wider search has started, whose search from N(mu0, ``start_spread`` S0) found a policy
@@ -740,12 +740,12 @@ def _cartpole_hardware() -> Scenario:
 
     The wider search waits for a policy predicted to swing up (``solved_spread_cost = 0.5``: at most 12.5 of the 25
     steps from S0), and the first such policy is searched again from 2 S0 within its trial (``widen_swing_up``).
-    The trials that started the wider search fall into two groups: swing-ups predicted at 4.5-6.7, and policies
-    solved by luck, predicted at 18.3-20.0 (17 of 60 runs of seeds 80-139), whose searches from 2 S0 then stayed
-    near 20 for up to 11 trials. And the first robust policies found from 2 S0 reached 0.95 held out in 34 of 34
-    runs, those found from S0 in 20 of 48 (seeds 80-149). Both rules were chosen on those seeds. On the unseen
-    seeds 150-159 they gave 9 of 10 robust runs after a median of 17.5 s, 8 of the 9 at least 0.95 held out,
-    against 9 of 10 after 20 s, 6 of 9 at 0.95 (the README's figures).
+    The trials that started the wider search fall into two groups: swing-ups predicted at 4.5-11.6 (all but two at
+    most 6.7), and policies solved by luck, predicted at 18.3-20.0 (17 of 60 runs of seeds 80-139), whose searches
+    from 2 S0 then stayed near 20 for up to 11 trials. And the first robust policies found from 2 S0 reached 0.95
+    held out in 34 of 34 runs, those found from S0 in 20 of 48 (seeds 80-149). Both rules were chosen on those
+    seeds. On the unseen seeds 150-159 they gave 9 of 10 robust runs after a median of 17.5 s, 8 of the 9 at least
+    0.95 held out, against 9 of 10 after 20 s, 6 of 9 at 0.95 (the README's figures).
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)

@@ -212,26 +212,27 @@ def test_widening_a_swing_up_needs_the_wider_start_and_the_cost_that_names_a_swi
     assert SCENARIO.swings_up(39.0, 40)  # without a cost, any policy counts
 
 
-# pendulum seed 0: trial 3's search from S0 is the first predicted at most 0.45 of the 40 steps (17.33)
-WIDEN = SCENARIO.replace(solved_start_spread=2.0, solved_spread_cost=0.45, solved_spread_keep=0.1)
+# pendulum seed 0 with exploration (b from -0.2): trial 2's search from S0 is the first predicted at most 0.45 of
+# the 40 steps (17.60, b = -0.133); widened in its trial, trial 2 is not solved; trial 3 widens its own and is solved
+WIDEN = SCENARIO.replace(b0=-0.2, solved_start_spread=2.0, solved_spread_cost=0.45, solved_spread_keep=0.1)
 
 
 def test_a_swing_up_found_from_the_start_is_searched_again_from_the_wider_start_in_its_trial(tmp_path, capsys):
     plain = learn(WIDEN, SETTINGS, tmp_path / "plain", log=None)  # the wider start only after a solved trial
     run = learn(WIDEN.replace(widen_swing_up=True), SETTINGS, tmp_path / "widen", log=sys.stdout)
     k = next(r.index for r in plain.trials if r.kind == "learned" and r.predicted_cost <= 0.45 * SCENARIO.steps)
-    assert k < len(plain.trials) - 1 and plain.trials[k].search_spread == 1.0  # the premise
+    assert plain.trials[k].search_spread == 1.0 and run.trials[k].exploration_b != 0  # the premise
     for a, b in zip(plain.trajectories[:k], run.trajectories[:k], strict=True):  # the same run up to that trial
         np.testing.assert_array_equal(a.states, b.states)
     rec = run.trials[k]
     assert rec.widening["from_swing_up"] and rec.widening["kept"] and rec.search_spread == 2.0
     assert rec.widening["before"] == plain.trials[k].predicted_cost  # the search from S0 is the plain run's
-    # the executed policy is the search from 2 S0 started at that swing-up, on the trial's model
+    # the executed policy is the search from 2 S0 started at that swing-up, on the trial's model, with its b
     model = trial_model(tmp_path / "widen", k)
     np.testing.assert_array_equal(np.array(model.problem.fixed["S0"]), 2.0 * SCENARIO.S0)
     swing_up = trial_model(tmp_path / "plain", k).theta
     wide = value_problem(WIDEN, model.gp, SETTINGS.compile, SCENARIO.steps, 2.0)
-    expected = minimise(lambda th: wide.objective(th, 0.0), swing_up, SETTINGS.search)
+    expected = minimise(lambda th: wide.objective(th, rec.exploration_b), swing_up, SETTINGS.search)
     np.testing.assert_array_equal(model.theta, expected.theta)
     assert rec.predicted_cost == pytest.approx(wide.predict(model.theta)["J"], rel=1e-12)
     nominal = value_problem(WIDEN, model.gp, SETTINGS.compile, SCENARIO.steps, 1.0)
@@ -239,9 +240,14 @@ def test_a_swing_up_found_from_the_start_is_searched_again_from_the_wider_start_
     out = capsys.readouterr().out
     assert (f"the search found a swing-up, predicted at {rec.widening['before']:.2f} from N(mu0, 1 S0) (at most "
             f"0.45 x {SCENARIO.steps}); it is searched again from N(mu0, 2 S0), starting there") in out
-    # trial 3 is solved: the wider search goes on, judged by the executed policy's cost from S0 (not from 2 S0)
-    assert rec.solved and run.trials[k + 1].search_spread == 2.0
-    assert f"trial {k} having been solved, predicted at {rec.widening['after']:.2f}" in out
+    # not solved, so the next trial searches from S0 and widens its own swing-up; once one is solved, the wider
+    # search goes on, judged by the executed policy's cost from S0 (its widening's after, not its cost from 2 S0)
+    assert not rec.solved and run.trials[k + 1].widening["from_swing_up"]
+    solved = next(r for r in run.trials[k:] if r.solved)
+    assert solved.widening["from_swing_up"] and solved.index < len(run.trials) - 1
+    after = run.trials[solved.index + 1]
+    assert after.search_spread == 2.0 and "from_swing_up" not in after.widening
+    assert f"trial {solved.index} having been solved, predicted at {solved.widening['after']:.2f}" in out
     with pytest.raises(ValueError, match="from its own swing-up"):
         widening_costs(tmp_path / "widen", k)
 
