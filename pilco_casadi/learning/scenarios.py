@@ -745,7 +745,8 @@ def _cartpole_hardware() -> Scenario:
     from 2 S0 then stayed near 20 for up to 11 trials. And the first robust policies found from 2 S0 reached 0.95
     held out in 34 of 34 runs, those found from S0 in 20 of 48 (seeds 80-149). Both rules were chosen on those
     seeds. On the unseen seeds 150-159 they gave 9 of 10 robust runs after a median of 17.5 s, 8 of the 9 at least
-    0.95 held out, against 9 of 10 after 20 s, 6 of 9 at 0.95 (the README's figures).
+    0.95 held out, against 9 of 10 after 20 s, 6 of 9 at 0.95; on the unseen seeds 160-169, measured after the
+    change, 10 of 10 robust after a median of 15 s, 8 of 10 at 0.95 (the README's figures).
     """
     state, angles = ["x", "dx", "theta", "dtheta"], [2]
     target, W = _tip_cost("cartpole", state, angles, 0.07, HARDWARE_CARTPOLE)
