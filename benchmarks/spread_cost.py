@@ -46,8 +46,7 @@ def replay(folder: Path, cost: float) -> dict:
                  "success_rate": None, "rule_widens": None, "changes_at": None}
     if made is None:
         return row
-    steps = made.horizon_steps if made.horizon_steps is not None else scenario.steps
-    share = None if made.predicted_cost is None else round(made.predicted_cost / steps, 4)
+    share = None if made.predicted_cost is None else round(made.predicted_cost / made.horizon(scenario.steps), 4)
     # the records up to the trial that started it are those of the run with the rule
     judged = widening_trial(ruled, records[:made.index + 1])
     widens = judged is not None and judged.index == made.index

@@ -141,11 +141,12 @@ class Checkpoint:
             inducing = np.asarray(self.inducing, dtype=float)
             if inducing.ndim != 2 or not np.all(np.isfinite(inducing)):
                 raise InvalidArgumentError(f"inducing: expected a finite (M, D) matrix, got shape {inducing.shape}")
-            if self.log_hyp is None or inducing.shape[1] != self.log_hyp.shape[1] - 2:
+            if self.log_hyp is None:
+                raise InvalidArgumentError(f"inducing: expected the inputs of the model of log_hyp, got shape "
+                                           f"{inducing.shape} and no log_hyp")
+            if inducing.shape[1] != self.log_hyp.shape[1] - 2:
                 raise InvalidArgumentError(f"inducing: expected the inputs of the model of log_hyp, (M, D) with D = "
-                                           f"{'its columns - 2' if self.log_hyp is None else self.log_hyp.shape[1] - 2}"
-                                           f", got shape {inducing.shape}"
-                                           + (" and no log_hyp" if self.log_hyp is None else ""))
+                                           f"{self.log_hyp.shape[1] - 2}, got shape {inducing.shape}")
             self.inducing = inducing
 
     @property

@@ -179,6 +179,11 @@ class TrialRecord:
                                  else "kept" if message.startswith("skipped") else "previous")
         return cls(**d)
 
+    def horizon(self, full: int) -> int:
+        """The steps the trial's policy search predicted: ``horizon_steps``, or ``full`` (the scenario's steps) for
+        records without it."""
+        return self.horizon_steps if self.horizon_steps is not None else full
+
     def whole_horizon(self, steps: int) -> bool:
         """Whether the trial's policy search predicted the scenario's whole horizon of ``steps`` steps (not a
         shorter trial of a horizon curriculum); True for records without ``horizon_steps``."""
@@ -326,8 +331,7 @@ def widening_trial(scenario: Scenario, records: list[TrialRecord]) -> TrialRecor
     to the trial after the first one at which they disagree: finished runs say where another rule would change
     them. With ``widen_swing_up``, ``solved_spread_cost`` also decides which trials widen their own swing-up."""
     for rec in records:
-        steps = rec.horizon_steps if rec.horizon_steps is not None else scenario.steps
-        cost = _cost_from_start(scenario, rec)
+        cost, steps = _cost_from_start(scenario, rec), rec.horizon(scenario.steps)
         if rec.kind == "learned" and scenario.widens_search(rec.solved, rec.success_rate, cost, steps):
             return rec
     return None
@@ -337,9 +341,9 @@ def _cost_from_start(scenario: Scenario, rec: TrialRecord) -> float | None:
     """The predicted cost of the trial's executed policy from N(mu0, ``start_spread`` S0): the record's, or, for a
     swing-up searched again from the wider start within the trial (``Scenario.widen_swing_up``), its widening's
     ``after``."""
-    if (rec.widening or {}).get("from_swing_up") and rec.search_spread != scenario.start_spread:
-        after = rec.widening["after"] if rec.widening is not None else None
-        return None if after is None else float(after)
+    widening = rec.widening or {}
+    if widening.get("from_swing_up") and widening["kept"]:
+        return None if widening["after"] is None else float(widening["after"])
     return rec.predicted_cost
 
 
@@ -772,8 +776,7 @@ class Learner:
             why = f"trial {rec.index} having been solved"
         cost = _cost_from_start(sc, rec)
         if sc.solved_spread_cost is not None and cost is not None:
-            steps = rec.horizon_steps if rec.horizon_steps is not None else sc.steps
-            why += f", predicted at {cost:.2f} (at most {sc.solved_spread_cost:g} x {steps})"
+            why += f", predicted at {cost:.2f} (at most {sc.solved_spread_cost:g} x {rec.horizon(sc.steps)})"
         return why
 
     def _evaluate(self, rec: TrialRecord) -> None:
